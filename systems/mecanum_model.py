@@ -1,0 +1,308 @@
+"""Kinematics and dynamics of the 4-mecanum-wheel base, derived once.
+
+Everything model-related that the plant, the controller and the diagnosis
+need comes from :class:`MecanumModel`: the constraint matrix A of (2.9), the
+Jacobian J_V of (2.4) and its inverse H, the null-space basis N, the reduced
+roll-mode dynamics (N^T M N) v_dot = N^T Q0 that gives A_m, B_m, M_m of
+(4.8)-(4.9), and the per-mode contact solves of the hybrid slip model.
+
+Conventions (docs/model.md): body frame R at the centre of mass, x forward,
+y left; wheels 1..4 = front-left, front-right, rear-left, rear-right at
+p_i = (+-a, +-b); roller axis e_i = (cos psi_i, sin psi_i), rolling direction
+n_i = (-sin psi_i, cos psi_i). Generalized velocities
+
+    q_dot = (ux, uy, w, phi_dot_1..4, phi_dot_r1..4)      (11)
+
+Contact i contributes two rows of A (ordered s_1, t_1, s_2, t_2, ...):
+
+    s_i = e_i . c_i - r phi_dot_i cos psi_i              (slip along roller axis)
+    t_i = n_i . c_i + r phi_dot_i sin psi_i + r_r phi_dot_ri
+    c_i = (ux - w p_iy, uy + w p_ix)
+
+and the contact force on the robot F_i = f_ei e_i + f_ni n_i enters as the
+generalized force A^T f with f = (f_e1, f_n1, ..., f_e4, f_n4).
+Equations of motion (body-frame Newton-Euler):
+
+    M q_ddot = Q0(q_dot, tau) + A^T f
+    Q0 = (M_T w uy, -M_T w ux, 0, tau - D_r phi_dot, 0, 0, 0, 0)
+
+Wheel modes: 0 rolling (s_i = 0 enforced), +1 / -1 slipping with s_i > 0 /
+s_i < 0 and f_ei = -+ mu_k F_N (Coulomb, along the roller axis; the rolling
+constraint t_i = 0 always holds).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+
+from systems.parameters import YoubotParameters
+
+NUM_WHEELS = 4
+NUM_VELOCITIES = 11
+#: Index slices into q_dot.
+BODY = slice(0, 3)
+WHEELS = slice(3, 7)
+ROLLERS = slice(7, 11)
+#: Rows of A (and entries of f) that belong to the roller-axis slip s_i and
+#: to the rolling direction t_i.
+SLIP_ROWS = np.array([0, 2, 4, 6])
+ROLL_ROWS = np.array([1, 3, 5, 7])
+
+ROLL, SLIP_POSITIVE, SLIP_NEGATIVE = 0, 1, -1
+NUM_MODES = 3 ** NUM_WHEELS
+
+
+def mode_index(modes) -> int:
+    """Index 0..80 of a mode tuple (m_1..m_4), m_i in {-1, 0, +1}."""
+    return sum((int(m) + 1) * 3 ** i for i, m in enumerate(modes))
+
+
+def mode_tuple(index: int) -> tuple[int, ...]:
+    return tuple((index // 3 ** i) % 3 - 1 for i in range(NUM_WHEELS))
+
+
+def rotation_body_to_world(theta: float) -> np.ndarray:
+    """J_I of (2.6): maps body velocities (ux, uy, w) to (x_dot, y_dot,
+    theta_dot)."""
+    c, s = math.cos(theta), math.sin(theta)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+class ModeDynamics:
+    """Precomputed contact solve for one wheel-mode combination.
+
+    With S the enforced constraint rows and K the slipping rows:
+
+        f_S = -W_S A_S M^-1 (Q0 + A_K^T f_K) - k_b W_S A_S q_dot,
+        W_S = (A_S M^-1 A_S^T)^-1,
+
+    the last term being a Baumgarte term that only fights round-off drift
+    (A_S q_dot = 0 is a linear invariant that Runge-Kutta preserves).
+    """
+
+    def __init__(self, model: "MecanumModel", modes, baumgarte_rate: float):
+        self.modes = tuple(int(m) for m in modes)
+        self.index = mode_index(self.modes)
+        slipping = [i for i, m in enumerate(self.modes) if m != ROLL]
+        self.slipping_wheels = np.array(slipping, dtype=int)
+        self.slip_signs = np.array([self.modes[i] for i in slipping],
+                                   dtype=float)
+        self.slip_rows = SLIP_ROWS[self.slipping_wheels]
+        self.stuck_rows = np.array(
+            [j for j in range(8) if j not in set(self.slip_rows)], dtype=int)
+        A, m_inv = model.A, model.M_inv
+        A_S = A[self.stuck_rows]
+        A_K = A[self.slip_rows]
+        W = np.linalg.inv((A_S * m_inv) @ A_S.T)
+        self.force_from_bias = -W @ (A_S * m_inv)          # |S| x 11
+        self.force_from_velocity = -baumgarte_rate * W @ A_S
+        self.force_from_slip = self.force_from_bias @ A_K.T  # |S| x |K|
+        mu_fn = model.params.mu_kinetic_effective * model.params.normal_force_N
+        self.kinetic_force = mu_fn
+        self.nominal_slip_force = -mu_fn * self.slip_signs
+        # For each slipping wheel, where its rolling-direction force f_n sits
+        # in f_S: its total force stays on the Coulomb circle |F| = mu_k F_N.
+        position = {row: k for k, row in enumerate(self.stuck_rows)}
+        self.slipping_normal_in_stuck = np.array(
+            [position[ROLL_ROWS[i]] for i in slipping], dtype=int)
+        self.normal_from_slip = self.force_from_slip[
+            self.slipping_normal_in_stuck]
+        self.velocity_projection = (
+            np.eye(NUM_VELOCITIES) - (m_inv[:, None] * A_S.T) @ W @ A_S)
+
+
+class ModeSelection:
+    """Result of :meth:`MecanumModel.select_mode`."""
+
+    def __init__(self, mode: ModeDynamics, forces: np.ndarray,
+                 consistent: bool):
+        self.mode = mode
+        self.forces = forces
+        self.consistent = consistent
+
+
+class MecanumModel:
+    """All model matrices derived from one :class:`YoubotParameters`."""
+
+    def __init__(self, params: YoubotParameters | None = None,
+                 baumgarte_rate: float = 10.0):
+        self.params = (params or YoubotParameters()).validate()
+        p = self.params
+        self.wheel_positions = np.array(p.wheel_positions_m, dtype=float)
+        psi = np.deg2rad(np.array(p.roller_angles_deg, dtype=float))
+        self.roller_angles = psi
+        self.roller_axes = np.stack([np.cos(psi), np.sin(psi)], axis=1)
+        self.rolling_directions = np.stack([-np.sin(psi), np.cos(psi)], axis=1)
+        self.A = self._constraint_matrix()
+        self.M_diag = np.concatenate([
+            [p.total_mass_kg, p.total_mass_kg, p.yaw_inertia_kgm2],
+            np.full(4, p.wheel_inertia_kgm2), np.full(4, p.roller_inertia_kgm2)])
+        self.M = np.diag(self.M_diag)
+        self.M_inv = 1.0 / self.M_diag
+        self.N = self._null_space_basis()
+        # Kinematics: wheel speeds <-> body velocity in roll mode.
+        self.H = p.wheel_radius_m * self.N[WHEELS, :]   # phi_dot = H v / r
+        self.J_V = np.linalg.pinv(self.N[WHEELS, :])     # v = J_V phi_dot
+        # Reduced roll-mode dynamics M_m v_dot = A_m tau - B_m(v).
+        self.M_m = self.N.T @ self.M @ self.N
+        self.A_m = self.N[WHEELS, :].T.copy()
+        self.M_m_inv = np.linalg.inv(self.M_m)
+        self.baumgarte_rate = baumgarte_rate
+        self._modes = [ModeDynamics(self, mode_tuple(k), baumgarte_rate)
+                       for k in range(NUM_MODES)]
+
+    # ------------------------------------------------------------ kinematics
+    def _constraint_matrix(self) -> np.ndarray:
+        p = self.params
+        r, rr = p.wheel_radius_m, p.roller_radius_m
+        A = np.zeros((8, NUM_VELOCITIES))
+        for i in range(NUM_WHEELS):
+            px, py = self.wheel_positions[i]
+            for row, d in ((SLIP_ROWS[i], self.roller_axes[i]),
+                           (ROLL_ROWS[i], self.rolling_directions[i])):
+                # d . c_i with c_i = (ux - w py, uy + w px)
+                A[row, 0:3] = (d[0], d[1], -d[0] * py + d[1] * px)
+            A[SLIP_ROWS[i], 3 + i] = -r * math.cos(self.roller_angles[i])
+            A[ROLL_ROWS[i], 3 + i] = r * math.sin(self.roller_angles[i])
+            A[ROLL_ROWS[i], 7 + i] = rr
+        return A
+
+    def _null_space_basis(self) -> np.ndarray:
+        """N (11 x 3) with A N = 0 and N[:3] = I: q_dot = N v in roll mode."""
+        # Solve A[:, 3:] X = -A[:, :3] for the wheel and roller speeds.
+        X = np.linalg.solve(self.A[:, 3:], -self.A[:, :3])
+        return np.vstack([np.eye(3), X])
+
+    def wheel_speeds_from_body_velocity(self, v) -> np.ndarray:
+        """phi_dot = H v / r (inverse kinematics, no slip)."""
+        return self.H @ np.asarray(v, dtype=float) / self.params.wheel_radius_m
+
+    def body_velocity_from_wheel_speeds(self, phi_dot) -> np.ndarray:
+        """v = J_V phi_dot (forward kinematics (2.3), no slip)."""
+        return self.J_V @ np.asarray(phi_dot, dtype=float)
+
+    def rolling_velocities(self, v) -> np.ndarray:
+        """The full q_dot = N v (11) that rolls without slip at body
+        velocity v = (ux, uy, w)."""
+        return self.N @ np.asarray(v, dtype=float)
+
+    def slip_velocities(self, q_dot) -> np.ndarray:
+        """s_i, the contact's velocity along each roller axis (4)."""
+        return self.A[SLIP_ROWS] @ q_dot
+
+    # -------------------------------------------------------------- dynamics
+    def bias(self, q_dot, tau, out=None) -> np.ndarray:
+        """Q0 = (M_T w uy, -M_T w ux, 0, tau - D_r phi_dot, 0, 0, 0, 0)."""
+        out = np.zeros(NUM_VELOCITIES) if out is None else out
+        m = self.params.total_mass_kg
+        out[0] = m * q_dot[2] * q_dot[1]
+        out[1] = -m * q_dot[2] * q_dot[0]
+        out[2] = 0.0
+        out[WHEELS] = tau - self.params.wheel_damping_Nms * q_dot[WHEELS]
+        out[ROLLERS] = 0.0
+        return out
+
+    def reduced_bias(self, v) -> np.ndarray:
+        """B_m(v) of (4.8): M_m v_dot = A_m tau - B_m(v) in roll mode."""
+        q_dot = self.N @ np.asarray(v, dtype=float)
+        return -self.N.T @ self.bias(q_dot, np.zeros(NUM_WHEELS))
+
+    def roll_mode_acceleration(self, v, tau) -> np.ndarray:
+        """v_dot from the reduced roll-mode dynamics (4.9)."""
+        return self.M_m_inv @ (self.A_m @ np.asarray(tau, dtype=float)
+                               - self.reduced_bias(v))
+
+    def mode(self, modes) -> ModeDynamics:
+        return self._modes[mode_index(modes)]
+
+    def mode_by_index(self, index: int) -> ModeDynamics:
+        return self._modes[index]
+
+    def contact_forces(self, mode: ModeDynamics, q_dot, bias) -> np.ndarray:
+        """Contact forces f (8) of a mode, given q_dot and Q0 = bias."""
+        f = np.empty(8)
+        f_stuck = (mode.force_from_bias @ bias
+                   + mode.force_from_velocity @ q_dot)
+        if mode.slip_rows.size:
+            # The roller-axis force of a slipping wheel keeps the total force
+            # on the Coulomb circle: f_e = -sign(s) sqrt((mu F_N)^2 - f_n^2),
+            # where f_n (the rolling-direction force, tiny: roller inertia)
+            # depends linearly on the slip forces. Fixed-point passes contract
+            # by ~|f_n| / (mu F_N): three are exact to round-off.
+            f_n_free = f_stuck[mode.slipping_normal_in_stuck]
+            mu_fn2 = mode.kinetic_force * mode.kinetic_force
+            f_slip = mode.nominal_slip_force
+            for _ in range(3):
+                f_n = f_n_free + mode.normal_from_slip @ f_slip
+                f_slip = -mode.slip_signs * np.sqrt(
+                    np.maximum(mu_fn2 - f_n * f_n, 0.0))
+            f_stuck += mode.force_from_slip @ f_slip
+            f[mode.slip_rows] = f_slip
+        f[mode.stuck_rows] = f_stuck
+        return f
+
+    def accelerations(self, q_dot, bias, f) -> np.ndarray:
+        """q_ddot = M^-1 (Q0 + A^T f)."""
+        return self.M_inv * (bias + self.A.T @ f)
+
+    def kinetic_energy(self, q_dot) -> float:
+        q_dot = np.asarray(q_dot, dtype=float)
+        return 0.5 * float(q_dot @ (self.M_diag * q_dot))
+
+    def force_magnitudes(self, f) -> np.ndarray:
+        """|F_i| = sqrt(f_ei^2 + f_ni^2) for each wheel (4)."""
+        return np.hypot(f[SLIP_ROWS], f[ROLL_ROWS])
+
+    def all_mode_tuples(self):
+        return itertools.product((ROLL, SLIP_POSITIVE, SLIP_NEGATIVE),
+                                 repeat=NUM_WHEELS)
+
+    def select_mode(self, q_dot, tau, previous_modes,
+                        slip_speed_tolerance: float) -> "ModeSelection":
+        """Chooses the wheel modes that are consistent for all wheels at once.
+
+        A wheel whose slip speed |s_i| exceeds the tolerance keeps slipping in the
+        direction of s_i. For the others (s_i ~ 0) the candidates are: rolling,
+        valid when its stuck force is strictly inside the cone
+        (|F_i| < mu_s F_N), or slipping with sign sigma, valid when the slip then
+        accelerates in that direction (sigma s_dot_i >= 0, i.e. the friction
+        opposes the slip and its acceleration). Candidates are tried in order of
+        fewest changes from `previous_modes`, then fewest slipping wheels.
+        """
+        q_dot = np.asarray(q_dot, dtype=float)
+        bias = self.bias(q_dot, tau)
+        s = self.slip_velocities(q_dot)
+        limit = self.params.mu_static * self.params.normal_force_N
+        options = []
+        for i in range(NUM_WHEELS):
+            if abs(s[i]) > slip_speed_tolerance:
+                options.append((SLIP_POSITIVE if s[i] > 0 else SLIP_NEGATIVE,))
+            else:
+                options.append((ROLL, SLIP_POSITIVE, SLIP_NEGATIVE))
+        previous = tuple(int(m) for m in previous_modes)
+        candidates = sorted(
+            itertools.product(*options),
+            key=lambda c: (sum(a != b for a, b in zip(c, previous)),
+                           sum(m != ROLL for m in c)))
+        best, best_violation = None, math.inf
+        for candidate in candidates:
+            mode = self.mode(candidate)
+            f = self.contact_forces(mode, q_dot, bias)
+            s_dot = self.A[SLIP_ROWS] @ self.accelerations(q_dot, bias, f)
+            magnitudes = self.force_magnitudes(f)
+            violation = 0.0
+            for i, m in enumerate(candidate):
+                if abs(s[i]) > slip_speed_tolerance:
+                    continue
+                if m == ROLL:
+                    violation += max(0.0, magnitudes[i] - limit * (1 - 1e-12))
+                else:
+                    violation += max(0.0, -m * s_dot[i])
+            if violation == 0.0:
+                return ModeSelection(mode, f, True)
+            if violation < best_violation:
+                best, best_violation = ModeSelection(mode, f, False), violation
+        return best

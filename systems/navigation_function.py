@@ -1,0 +1,478 @@
+"""Navigation function for a disc robot in a circular sphere world (thesis section 4.3).
+
+The potential is the Rimon-Koditschek navigation function of eq. (4.3)
+
+    phi(q) = gamma_d(q) / (gamma_d(q)**k + beta(q))**(1/k),        k > 0,
+
+over the configuration ``q = (x, y, theta)`` with goal ``q_g = (x_g, y_g, theta_g)``.
+
+Attractive term (eq. 4.4), with a *wrapped* heading error::
+
+    gamma_d = ||p - p_g||**2 + heading_weight * e_theta**2,
+    e_theta = wrap(theta - theta_g)  in (-pi, pi],
+
+where ``p = (x, y)``.  Wrapping makes a goal heading across +-pi be reached the short
+way round (theta = 3.1 towards theta_g = -3.1 turns by +0.08 rad, not by -6.2 rad).
+The heading error is discontinuous only at e_theta = +-pi, where both directions are
+equally short.  ``heading_weight = 0`` is the position-only mode (used with two faulty
+wheels): phi, its gradient and its Hessian then do not depend on theta at all.
+
+Repulsive term (eqs. 4.5-4.7), a product of one factor per boundary::
+
+    beta   = beta_W * prod_j beta_j,
+    beta_W = (rho_0 - rho_robot)**2 - ||p - p_0||**2            (workspace wall),
+    beta_j = ||p - p_j||**2 - (rho_j + rho_robot)**2            (obstacle j),
+
+for a circular workspace (centre p_0, radius rho_0) and circular obstacles (centre
+p_j, radius rho_j), all inflated by the robot radius rho_robot so that the robot can be
+treated as a point.  beta depends on the position only, so **theta enters phi only via
+gamma_d**: d(phi)/d(theta) is proportional to heading_weight * e_theta.
+
+On the free space (every factor of beta positive) 0 <= phi < 1, phi = 0 only at the
+goal, and phi -> 1 on every inflated obstacle boundary and on the inflated wall
+(there beta = 0, so phi = gamma_d / gamma_d = 1).  Outside the free space the formula
+is meaningless; the evaluation methods do not check for it (they are meant for a
+control loop) beyond returning nan where gamma_d**k + beta <= 0; use
+:meth:`NavigationFunction.is_free` / :meth:`clearance` for that.
+
+Derivatives are analytic.  The gradient and Hessian of beta come from the product rule
+applied factor by factor (P <- P f, G <- G f + P g, H <- H f + G g' + g G' + P h), which
+is exact even where one factor vanishes.  They are then chained through
+phi = gamma_d * s**(-1/k) with s = gamma_d**k + beta, written so that no negative power
+of gamma_d appears (phi is well defined and smooth at the goal for any k > 0).
+
+Obstacles are numbered from 1 in error messages, as in the thesis (obstacle 1,
+obstacle 2); the Python tuple ``Workspace.obstacles`` is of course indexed from 0.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+__all__ = [
+    "CircularObstacle",
+    "Workspace",
+    "NavigationFunction",
+    "wrap_angle",
+]
+
+_TWO_PI = 2.0 * math.pi
+
+
+def wrap_angle(angle: float) -> float:
+    """Wrap an angle into (-pi, pi] (pi maps to pi, -pi maps to pi)."""
+    return math.pi - (math.pi - angle) % _TWO_PI
+
+
+def _finite(value, name: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a real number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {v}")
+    return v
+
+
+def _point2(value, name: str) -> tuple[float, float]:
+    try:
+        seq = tuple(value)
+    except TypeError:
+        raise ValueError(f"{name} must be a pair (x, y), got {value!r}") from None
+    if len(seq) != 2:
+        raise ValueError(f"{name} must be a pair (x, y), got {len(seq)} values: {value!r}")
+    return (_finite(seq[0], f"{name}[0] (x)"), _finite(seq[1], f"{name}[1] (y)"))
+
+
+def _pose3(value, name: str) -> tuple[float, float, float]:
+    try:
+        seq = tuple(np.asarray(value, dtype=float).reshape(-1))
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a pose (x, y, theta), got {value!r}") from None
+    if len(seq) != 3:
+        raise ValueError(
+            f"{name} must be a pose (x, y, theta) of 3 values, got {len(seq)}: {value!r}"
+        )
+    return (
+        _finite(seq[0], f"{name} x"),
+        _finite(seq[1], f"{name} y"),
+        _finite(seq[2], f"{name} theta"),
+    )
+
+
+def _fmt_pt(p: Sequence[float]) -> str:
+    return f"({p[0]:g}, {p[1]:g})"
+
+
+@dataclass(frozen=True)
+class CircularObstacle:
+    """A static disc obstacle: ``center`` (x, y) in m, ``radius`` > 0 in m."""
+
+    center: tuple[float, float]
+    radius: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "center", _point2(self.center, "obstacle center"))
+        r = _finite(self.radius, "obstacle radius")
+        if r <= 0.0:
+            raise ValueError(f"obstacle radius must be > 0 m, got {r}")
+        object.__setattr__(self, "radius", r)
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """A circular workspace (``center``, ``radius`` > 0) holding disc obstacles.
+
+    Every obstacle must lie strictly inside the wall and the obstacles must not overlap
+    one another (the sphere-world assumption of the navigation function).  Clearance
+    for the robot itself is checked by :class:`NavigationFunction`.
+    """
+
+    center: tuple[float, float]
+    radius: float
+    obstacles: tuple[CircularObstacle, ...] = field(default_factory=tuple)
+
+    def __post_init__(self) -> None:
+        c = _point2(self.center, "workspace center")
+        r = _finite(self.radius, "workspace radius")
+        if r <= 0.0:
+            raise ValueError(f"workspace radius must be > 0 m, got {r}")
+        obstacles = tuple(self.obstacles)
+        for j, ob in enumerate(obstacles, start=1):
+            if not isinstance(ob, CircularObstacle):
+                raise ValueError(
+                    f"workspace obstacles must be CircularObstacle, obstacle {j} is {ob!r}"
+                )
+            reach = math.hypot(ob.center[0] - c[0], ob.center[1] - c[1]) + ob.radius
+            if reach >= r:
+                raise ValueError(
+                    f"obstacle {j} (centre {_fmt_pt(ob.center)}, radius {ob.radius:g}) "
+                    f"overlaps or lies outside the workspace wall (centre {_fmt_pt(c)}, "
+                    f"radius {r:g}): its far edge is {reach:g} m from the workspace "
+                    f"centre, must be < {r:g} m"
+                )
+        for i in range(len(obstacles)):
+            for j in range(i + 1, len(obstacles)):
+                a, b = obstacles[i], obstacles[j]
+                d = math.hypot(a.center[0] - b.center[0], a.center[1] - b.center[1])
+                if d <= a.radius + b.radius:
+                    raise ValueError(
+                        f"obstacle {i + 1} (centre {_fmt_pt(a.center)}, radius "
+                        f"{a.radius:g}) and obstacle {j + 1} (centre {_fmt_pt(b.center)}, "
+                        f"radius {b.radius:g}) overlap: centres {d:g} m apart, must be "
+                        f"> {a.radius + b.radius:g} m"
+                    )
+        object.__setattr__(self, "center", c)
+        object.__setattr__(self, "radius", r)
+        object.__setattr__(self, "obstacles", obstacles)
+
+
+class NavigationFunction:
+    """phi(q) = gamma_d / (gamma_d**k + beta)**(1/k) for a disc robot (thesis eq. 4.3).
+
+    Args:
+        workspace: the circular workspace and its obstacles.
+        goal: goal configuration (x_g, y_g, theta_g); must be in the free space.
+        robot_radius: equivalent robot radius rho_robot >= 0 (m); obstacles and wall are
+            inflated by it.
+        k: gain k > 0 of eq. (4.3).
+        heading_weight: weight >= 0 of the squared wrapped heading error in gamma_d;
+            0 selects position-only navigation (theta derivatives are zero).
+        allow_blocked_passages: by default every gap (obstacle-obstacle and
+            obstacle-wall) must exceed the robot diameter, so that the inflated
+            obstacles are disjoint and lie inside the inflated wall (the sphere-world
+            assumption behind phi's single minimum; with overlapping inflated discs
+            beta is also positive in their lens, outside the free space).  Pass True to
+            accept such geometry anyway.
+
+    Raises:
+        ValueError: naming the offending field and its allowed range.
+    """
+
+    def __init__(
+        self,
+        workspace: Workspace,
+        goal: Sequence[float],
+        robot_radius: float,
+        k: float = 2.0,
+        heading_weight: float = 1.0,
+        *,
+        allow_blocked_passages: bool = False,
+    ) -> None:
+        if not isinstance(workspace, Workspace):
+            raise ValueError(f"workspace must be a Workspace, got {workspace!r}")
+        kk = _finite(k, "k")
+        if kk <= 0.0:
+            raise ValueError(f"k must be > 0, got {kk}")
+        rr = _finite(robot_radius, "robot_radius")
+        if rr < 0.0:
+            raise ValueError(f"robot_radius must be >= 0 m, got {rr}")
+        hw = _finite(heading_weight, "heading_weight")
+        if hw < 0.0:
+            raise ValueError(f"heading_weight must be >= 0, got {hw}")
+        if rr >= workspace.radius:
+            raise ValueError(
+                f"robot_radius={rr:g} m must be < workspace radius={workspace.radius:g} m"
+            )
+
+        self._workspace = workspace
+        self._k = kk
+        self._inv_k = 1.0 / kk
+        self._robot_radius = rr
+        self._heading_weight = hw
+
+        # Factor data: centres, squared inflated radii, sign (+1 obstacle, -1 wall).
+        wx, wy = workspace.center
+        self._wall = (wx, wy, (workspace.radius - rr) ** 2)
+        self._obs = tuple(
+            (ob.center[0], ob.center[1], (ob.radius + rr) ** 2) for ob in workspace.obstacles
+        )
+
+        if not allow_blocked_passages:
+            self._check_passages()
+
+        g = _pose3(goal, "goal")
+        self._check_free(g[0], g[1], "goal")
+        self._goal = g
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def workspace(self) -> Workspace:
+        return self._workspace
+
+    @property
+    def goal(self) -> tuple[float, float, float]:
+        return self._goal
+
+    @property
+    def robot_radius(self) -> float:
+        return self._robot_radius
+
+    @property
+    def k(self) -> float:
+        return self._k
+
+    @property
+    def heading_weight(self) -> float:
+        return self._heading_weight
+
+    # ------------------------------------------------------------------ validation
+    def _check_passages(self) -> None:
+        ws, rr = self._workspace, self._robot_radius
+        obs = ws.obstacles
+        for j, ob in enumerate(obs, start=1):
+            gap = ws.radius - math.hypot(
+                ob.center[0] - ws.center[0], ob.center[1] - ws.center[1]
+            ) - ob.radius
+            if gap <= 2.0 * rr:
+                raise ValueError(
+                    f"obstacle {j} (centre {_fmt_pt(ob.center)}, radius {ob.radius:g}) is "
+                    f"{gap:g} m from the workspace wall: the gap must exceed the robot "
+                    f"diameter 2*robot_radius={2.0 * rr:g} m (inflated obstacle and wall "
+                    f"overlap; pass allow_blocked_passages=True to accept)"
+                )
+        for i in range(len(obs)):
+            for j in range(i + 1, len(obs)):
+                a, b = obs[i], obs[j]
+                gap = math.hypot(
+                    a.center[0] - b.center[0], a.center[1] - b.center[1]
+                ) - a.radius - b.radius
+                if gap <= 2.0 * rr:
+                    raise ValueError(
+                        f"obstacles {i + 1} and {j + 1} are {gap:g} m apart: the gap must "
+                        f"exceed the robot diameter 2*robot_radius={2.0 * rr:g} m "
+                        f"(inflated obstacles overlap; pass allow_blocked_passages=True "
+                        f"to accept)"
+                    )
+
+    def _check_free(self, x: float, y: float, name: str) -> None:
+        ws, rr = self._workspace, self._robot_radius
+        where = f"{name} (x={x:g}, y={y:g})"
+        wall = f"the workspace wall (centre {_fmt_pt(ws.center)}, radius {ws.radius:g})"
+        d_wall = ws.radius - math.hypot(x - ws.center[0], y - ws.center[1])
+        if d_wall <= 0.0:
+            raise ValueError(
+                f"{where} is outside {wall} by {-d_wall:g} m: must be at least "
+                f"robot_radius={rr:g} m inside"
+            )
+        if d_wall <= rr:
+            raise ValueError(
+                f"{where} is {d_wall:g} m from {wall}: must be at least "
+                f"robot_radius={rr:g} m clear"
+            )
+        for j, ob in enumerate(ws.obstacles, start=1):
+            d = math.hypot(x - ob.center[0], y - ob.center[1]) - ob.radius
+            what = f"obstacle {j} (centre {_fmt_pt(ob.center)}, radius {ob.radius:g})"
+            if d <= 0.0:
+                raise ValueError(
+                    f"{where} is inside {what} ({-d:g} m deep): must be at least "
+                    f"robot_radius={rr:g} m clear"
+                )
+            if d <= rr:
+                raise ValueError(
+                    f"{where} is {d:g} m from {what}: must be at least "
+                    f"robot_radius={rr:g} m clear"
+                )
+
+    def check_start(self, q: Sequence[float]) -> tuple[float, float, float]:
+        """Validate a start pose (x, y, theta): finite and in the free space.
+
+        Returns the pose as a tuple of floats; raises ValueError otherwise.
+        """
+        s = _pose3(q, "start")
+        self._check_free(s[0], s[1], "start")
+        return s
+
+    # ------------------------------------------------------------------ geometry
+    def clearance(self, p: Sequence[float]) -> float:
+        """Smallest distance (m) between the robot disc centred at p and any obstacle or
+        the wall; negative means collision.  p is (x, y) or (x, y, theta)."""
+        x, y = float(p[0]), float(p[1])
+        ws, rr = self._workspace, self._robot_radius
+        c = ws.radius - math.hypot(x - ws.center[0], y - ws.center[1]) - rr
+        for ob in ws.obstacles:
+            c = min(c, math.hypot(x - ob.center[0], y - ob.center[1]) - ob.radius - rr)
+        return c
+
+    def is_free(self, q: Sequence[float]) -> bool:
+        """True if the robot disc at q = (x, y[, theta]) touches nothing (clearance > 0)."""
+        return self.clearance(q) > 0.0
+
+    # ------------------------------------------------------------------ evaluation
+    def _gamma(self, q) -> tuple[float, float, float, float]:
+        dx = float(q[0]) - self._goal[0]
+        dy = float(q[1]) - self._goal[1]
+        if self._heading_weight != 0.0:
+            e = wrap_angle(float(q[2]) - self._goal[2])
+        else:
+            e = 0.0
+        return dx * dx + dy * dy + self._heading_weight * e * e, dx, dy, e
+
+    def _beta(self, x: float, y: float) -> float:
+        wx, wy, w2 = self._wall
+        ax, ay = x - wx, y - wy
+        b = w2 - ax * ax - ay * ay
+        for cx, cy, r2 in self._obs:
+            ax, ay = x - cx, y - cy
+            b *= ax * ax + ay * ay - r2
+        return b
+
+    def value(self, q: Sequence[float]) -> float:
+        """phi(q) for q = (x, y, theta)."""
+        gamma = self._gamma(q)[0]
+        beta = self._beta(float(q[0]), float(q[1]))
+        s = gamma**self._k + beta
+        if not s > 0.0:  # only possible outside the free space; avoid complex powers
+            return math.nan
+        return gamma / s**self._inv_k
+
+    def gradient(self, q: Sequence[float]) -> np.ndarray:
+        """d(phi)/dq, shape (3,)."""
+        return self.value_gradient_hessian(q)[1]
+
+    def hessian(self, q: Sequence[float]) -> np.ndarray:
+        """d2(phi)/dq2, shape (3, 3), symmetric."""
+        return self.value_gradient_hessian(q)[2]
+
+    def value_gradient_hessian(
+        self,
+        q: Sequence[float],
+        grad_out: np.ndarray | None = None,
+        hess_out: np.ndarray | None = None,
+    ) -> tuple[float, np.ndarray, np.ndarray]:
+        """phi, its gradient (3,) and Hessian (3, 3) at q, sharing all intermediates.
+
+        ``grad_out`` / ``hess_out`` (float arrays of shape (3,) and (3, 3)) may be given
+        to avoid allocating in a control loop; they are filled and returned.
+        """
+        x = float(q[0])
+        y = float(q[1])
+        gamma, dx, dy, e = self._gamma(q)
+        hw = self._heading_weight
+
+        # beta and its position gradient/Hessian by the product rule over factors.
+        wx, wy, w2 = self._wall
+        ax, ay = x - wx, y - wy
+        P = w2 - ax * ax - ay * ay  # wall factor: grad -2a, Hessian -2 I
+        Gx = -2.0 * ax
+        Gy = -2.0 * ay
+        Hxx = -2.0
+        Hxy = 0.0
+        Hyy = -2.0
+        for cx, cy, r2 in self._obs:
+            ax, ay = x - cx, y - cy
+            f = ax * ax + ay * ay - r2  # obstacle factor: grad 2a, Hessian 2 I
+            gx = 2.0 * ax
+            gy = 2.0 * ay
+            two_p = 2.0 * P
+            Hxx = Hxx * f + 2.0 * Gx * gx + two_p
+            Hxy = Hxy * f + Gx * gy + Gy * gx
+            Hyy = Hyy * f + 2.0 * Gy * gy + two_p
+            Gx = Gx * f + P * gx
+            Gy = Gy * f + P * gy
+            P *= f
+        beta = P
+
+        k = self._k
+        inv_k = self._inv_k
+        if gamma > 0.0:
+            gk1 = gamma ** (k - 1.0)
+            gk = gk1 * gamma
+        else:
+            gk1 = 0.0  # every term it multiplies also carries grad(gamma) = 0
+            gk = 0.0
+        s = gk + beta
+        if not s > 0.0:  # only possible outside the free space; avoid complex powers
+            s = math.nan
+        sinv = s ** (-inv_k)
+        phi = gamma * sinv
+        u = sinv / s  # s**(-1/k - 1)
+        v = u / s  # s**(-1/k - 2)
+
+        # grad(gamma) = (g0, g1, g2); Hess(gamma) = diag(2, 2, 2 hw).
+        g0 = 2.0 * dx
+        g1 = 2.0 * dy
+        g2 = 2.0 * hw * e
+        # grad(s) = k gamma**(k-1) grad(gamma) + grad(beta); beta has no theta part.
+        kg = k * gk1
+        d0 = kg * g0 + Gx
+        d1 = kg * g1 + Gy
+        d2 = kg * g2
+
+        # grad(phi) = s**(-1/k) grad(gamma) - (gamma/k) s**(-1/k-1) grad(s)
+        c_s = gamma * inv_k * u
+        grad = grad_out if grad_out is not None else np.empty(3)
+        grad[0] = sinv * g0 - c_s * d0
+        grad[1] = sinv * g1 - c_s * d1
+        grad[2] = sinv * g2 - c_s * d2
+
+        # Hess(phi) = A Hg - B (g d' + d g') + C d d' - D g g' - c_s Hb
+        A = sinv - gk * u
+        B = inv_k * u
+        C = inv_k * (inv_k + 1.0) * gamma * v
+        D = (k - 1.0) * gk1 * u
+        h00 = 2.0 * A - 2.0 * B * g0 * d0 + C * d0 * d0 - D * g0 * g0 - c_s * Hxx
+        h11 = 2.0 * A - 2.0 * B * g1 * d1 + C * d1 * d1 - D * g1 * g1 - c_s * Hyy
+        h22 = 2.0 * hw * A - 2.0 * B * g2 * d2 + C * d2 * d2 - D * g2 * g2
+        h01 = -B * (g0 * d1 + d0 * g1) + C * d0 * d1 - D * g0 * g1 - c_s * Hxy
+        h02 = -B * (g0 * d2 + d0 * g2) + C * d0 * d2 - D * g0 * g2
+        h12 = -B * (g1 * d2 + d1 * g2) + C * d1 * d2 - D * g1 * g2
+        hess = hess_out if hess_out is not None else np.empty((3, 3))
+        hess[0, 0] = h00
+        hess[1, 1] = h11
+        hess[2, 2] = h22
+        hess[0, 1] = hess[1, 0] = h01
+        hess[0, 2] = hess[2, 0] = h02
+        hess[1, 2] = hess[2, 1] = h12
+        return phi, grad, hess
+
+    def __repr__(self) -> str:
+        return (
+            f"NavigationFunction(goal={self._goal}, robot_radius={self._robot_radius}, "
+            f"k={self._k}, heading_weight={self._heading_weight}, "
+            f"obstacles={len(self._workspace.obstacles)})"
+        )

@@ -1,0 +1,312 @@
+"""The hybrid roll/slip plant of the youBot base as a Drake LeafSystem."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import (
+    EventStatus,
+    LeafSystem,
+    UnrestrictedUpdateEvent,
+    ValueProducer,
+    WitnessFunctionDirection,
+)
+
+from systems.mecanum_model import (
+    NUM_VELOCITIES,
+    NUM_WHEELS,
+    ROLL,
+    ROLL_ROWS,
+    SLIP_ROWS,
+    WHEELS,
+    MecanumModel,
+)
+from systems.parameters import YoubotParameters
+
+#: Continuous state layout: pose (x, y, theta), wheel angles (4), then the
+#: 11 generalized velocities (ux, uy, w, phi_dot_1..4, phi_dot_r1..4).
+NUM_POSITIONS = 7
+POSE = slice(0, 3)
+WHEEL_ANGLES = slice(3, 7)
+VELOCITIES = slice(7, 18)
+NUM_STATES = NUM_POSITIONS + NUM_VELOCITIES
+
+#: Discrete state layout: the four wheel modes, then the switch counters.
+_MODES = slice(0, 4)
+_SWITCH_COUNT, _WINDOW_START, _WINDOW_COUNT, _MODE_INDEX = 4, 5, 6, 7
+
+#: Layout of the cached solution: state derivative, contact forces, torques.
+_XDOT = slice(0, NUM_STATES)
+_FORCES = slice(NUM_STATES, NUM_STATES + 8)
+_TAU = slice(NUM_STATES + 8, NUM_STATES + 12)
+_SOLUTION_SIZE = NUM_STATES + 12
+
+
+class ZenoError(RuntimeError):
+    """Raised when mode switches pile up faster than the configured bound."""
+
+
+class MecanumSlipPlant(LeafSystem):
+    """Kinematic model with slip of the 4-mecanum-wheel youBot base.
+
+    .. pydrake_system::
+
+        name: MecanumSlipPlant
+        input_ports:
+        - wheel_torques
+        output_ports:
+        - pose
+        - body_velocity
+        - wheel_speeds
+        - wheel_angles
+        - contact_forces
+        - slip_velocities
+        - wheel_modes
+        - power
+        - state
+
+    Ports (wheel order 1..4 = front-left, front-right, rear-left, rear-right):
+
+    - ``wheel_torques`` (4, N m): motor torques, clipped to +-torque_limit_Nm
+      (the actuators cannot deliver more). NaN or inf raises ValueError.
+    - ``pose`` (3): x [m], y [m], theta [rad] of the body frame in the world.
+    - ``body_velocity`` (3): ux, uy [m/s], w [rad/s] in the body frame.
+    - ``wheel_speeds`` (4, rad/s), ``wheel_angles`` (4, rad).
+    - ``contact_forces`` (8, N): f_e1, f_n1, ..., f_e4, f_n4, the force of the
+      floor on the robot at each contact along the roller axis e_i and the
+      rolling direction n_i.
+    - ``slip_velocities`` (4, m/s): s_i, the contact point's velocity along
+      each roller axis (0 while rolling).
+    - ``wheel_modes`` (4): 0 rolling, +1 / -1 slipping in the positive /
+      negative roller-axis direction.
+    - ``power`` (3, W): actuator power sum tau_i phi_dot_i, axle damping
+      power -D_r sum phi_dot_i^2 and contact power f . (A q_dot) (the slip
+      dissipation, <= 0). Their integral equals the kinetic energy change.
+    - ``state`` (18): the continuous state, see below.
+
+    Continuous state (18): x, y, theta, the wheel angles phi_1..4, and the
+    generalized velocities q_dot = (ux, uy, w, phi_dot_1..4, phi_dot_r1..4).
+    The wheel modes live in discrete state and change only in unrestricted
+    update events: at initialization, and when a witness function triggers
+    (rolling -> slipping when |F_i| reaches mu_s F_N; slipping -> rolling
+    when s_i crosses zero). Each event picks modes that are consistent for
+    all four wheels at once (:meth:`MecanumModel.select_mode`) and projects
+    the velocities onto the constraints of the wheels that roll.
+
+    Use :meth:`SetRollingVelocity` to start from a consistent velocity.
+    Simulate with an error-controlled integrator and an accuracy set in the
+    context (witness isolation needs it): see ``diagrams.plant_diagram``.
+    """
+
+    def __init__(self, params: YoubotParameters | None = None, *,
+                 slip_speed_tolerance: float = 1e-4,
+                 zeno_window_s: float = 0.01,
+                 zeno_max_switches: int = 200):
+        super().__init__()
+        if not slip_speed_tolerance > 0:
+            raise ValueError("slip_speed_tolerance must be > 0 m/s; got "
+                             f"{slip_speed_tolerance}")
+        if not zeno_window_s > 0 or zeno_max_switches < 1:
+            raise ValueError("zeno_window_s must be > 0 and zeno_max_switches "
+                             f">= 1; got {zeno_window_s}, {zeno_max_switches}")
+        self.model = MecanumModel(params)
+        self.params = self.model.params
+        self._slip_speed_tolerance = slip_speed_tolerance
+        self._zeno_window = zeno_window_s
+        self._zeno_max = zeno_max_switches
+        self._limit = self.params.mu_static * self.params.normal_force_N
+        self._torque_limit = self.params.torque_limit_Nm
+        self._bias = np.zeros(NUM_VELOCITIES)
+
+        self._xc = self.DeclareContinuousState(NUM_STATES)
+        self._xd = self.DeclareDiscreteState(
+            np.array([0, 0, 0, 0, 0, 0, 0, self.model.mode((0, 0, 0, 0)).index],
+                     dtype=float))
+        self._tau_port = self.DeclareVectorInputPort("wheel_torques", 4)
+
+        # One solve per context feeds the derivatives, the witnesses and the
+        # force and power outputs.
+        self._solution = self.DeclareCacheEntry(
+            description="state derivative (18), contact forces (8), applied "
+                        "torques (4)",
+            value_producer=ValueProducer(
+                allocate=lambda: AbstractValue.Make(np.zeros(_SOLUTION_SIZE)),
+                calc=self._calc_solution),
+            prerequisites_of_calc={self.all_state_ticket(),
+                                   self.all_input_ports_ticket()})
+
+        xc_only = {self.xc_ticket()}
+        self.DeclareVectorOutputPort(
+            "pose", 3, lambda c, out: out.SetFromVector(self._x(c)[POSE]),
+            prerequisites_of_calc=xc_only)
+        self.DeclareVectorOutputPort(
+            "body_velocity", 3,
+            lambda c, out: out.SetFromVector(self._x(c)[7:10]),
+            prerequisites_of_calc=xc_only)
+        self.DeclareVectorOutputPort(
+            "wheel_speeds", 4,
+            lambda c, out: out.SetFromVector(self._x(c)[10:14]),
+            prerequisites_of_calc=xc_only)
+        self.DeclareVectorOutputPort(
+            "wheel_angles", 4,
+            lambda c, out: out.SetFromVector(self._x(c)[WHEEL_ANGLES]),
+            prerequisites_of_calc=xc_only)
+        self.DeclareVectorOutputPort(
+            "contact_forces", 8,
+            lambda c, out: out.SetFromVector(self._solution.Eval(c)[_FORCES]),
+            prerequisites_of_calc={self._solution.ticket()})
+        self.DeclareVectorOutputPort(
+            "slip_velocities", 4,
+            lambda c, out: out.SetFromVector(
+                self.model.slip_velocities(self._x(c)[VELOCITIES])),
+            prerequisites_of_calc=xc_only)
+        self.DeclareVectorOutputPort(
+            "wheel_modes", 4,
+            lambda c, out: out.SetFromVector(
+                c.get_discrete_state_vector().value()[_MODES]),
+            prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort(
+            "power", 3, self._calc_power,
+            prerequisites_of_calc={self._solution.ticket()})
+        self.DeclareStateOutputPort("state", self._xc)
+
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
+        self._roll_witnesses = []
+        self._slip_witnesses = []
+        for i in range(NUM_WHEELS):
+            self._roll_witnesses.append(self.MakeWitnessFunction(
+                f"wheel {i + 1}: friction reaches mu_s F_N",
+                WitnessFunctionDirection.kPositiveThenNonPositive,
+                lambda c, i=i: self._friction_margin(c, i),
+                UnrestrictedUpdateEvent(self._on_mode_event)))
+            self._slip_witnesses.append(self.MakeWitnessFunction(
+                f"wheel {i + 1}: slip velocity crosses zero",
+                WitnessFunctionDirection.kPositiveThenNonPositive,
+                lambda c, i=i: self._signed_slip(c, i),
+                UnrestrictedUpdateEvent(self._on_mode_event)))
+
+    # ------------------------------------------------------------ helpers
+    @staticmethod
+    def _x(context) -> np.ndarray:
+        return context.get_continuous_state_vector().CopyToVector()
+
+    @staticmethod
+    def _modes(context) -> np.ndarray:
+        return context.get_discrete_state_vector().value()[_MODES]
+
+    def _torques(self, context) -> np.ndarray:
+        """The wheel_torques input, checked finite and clipped to the limit."""
+        tau = self._tau_port.Eval(context)
+        t0, t1, t2, t3 = tau
+        if not math.isfinite(t0 + t1 + t2 + t3):
+            raise ValueError(
+                f"MecanumSlipPlant: input port 'wheel_torques' is not finite "
+                f"at t = {context.get_time():.6g} s: {tau}")
+        if max(abs(t0), abs(t1), abs(t2), abs(t3)) > self._torque_limit:
+            tau = np.clip(tau, -self._torque_limit, self._torque_limit)
+        return tau
+
+    def _mode_dynamics(self, context):
+        index = context.get_discrete_state_vector().value()[_MODE_INDEX]
+        return self.model.mode_by_index(int(index))
+
+    # ------------------------------------------------------------ dynamics
+    def _calc_solution(self, context, value):
+        x = self._x(context)
+        q_dot = x[VELOCITIES]
+        tau = self._torques(context)
+        bias = self.model.bias(q_dot, tau, self._bias)
+        f = self.model.contact_forces(self._mode_dynamics(context), q_dot, bias)
+        out = value.get_mutable_value()
+        c, s = math.cos(x[2]), math.sin(x[2])
+        out[0] = c * q_dot[0] - s * q_dot[1]
+        out[1] = s * q_dot[0] + c * q_dot[1]
+        out[2] = q_dot[2]
+        out[WHEEL_ANGLES] = q_dot[WHEELS]
+        out[VELOCITIES] = self.model.accelerations(q_dot, bias, f)
+        out[_FORCES] = f
+        out[_TAU] = tau
+
+    def DoCalcTimeDerivatives(self, context, derivatives):
+        derivatives.get_mutable_vector().SetFromVector(
+            self._solution.Eval(context)[_XDOT])
+
+    def _calc_power(self, context, out):
+        q_dot = self._x(context)[VELOCITIES]
+        phi_dot = q_dot[WHEELS]
+        solution = self._solution.Eval(context)
+        out.SetFromVector([
+            float(solution[_TAU] @ phi_dot),
+            -self.params.wheel_damping_Nms * float(phi_dot @ phi_dot),
+            float(solution[_FORCES] @ (self.model.A @ q_dot))])
+
+    # ------------------------------------------------------------ witnesses
+    def DoGetWitnessFunctions(self, context):
+        modes = self._modes(context)
+        return [self._roll_witnesses[i] if modes[i] == ROLL
+                else self._slip_witnesses[i] for i in range(NUM_WHEELS)]
+
+    def _friction_margin(self, context, i) -> float:
+        f = self._solution.Eval(context)[_FORCES]
+        return self._limit - math.hypot(f[SLIP_ROWS[i]], f[ROLL_ROWS[i]])
+
+    def _signed_slip(self, context, i) -> float:
+        q_dot = self._x(context)[VELOCITIES]
+        return self._modes(context)[i] * float(
+            self.model.A[SLIP_ROWS[i]] @ q_dot)
+
+    # ------------------------------------------------------------ events
+    def _initialize(self, context, state):
+        self._switch_modes(context, state, count=False)
+        return EventStatus.Succeeded()
+
+    def _on_mode_event(self, context, event, state):
+        self._switch_modes(context, state, count=True)
+        return EventStatus.Succeeded()
+
+    def _switch_modes(self, context, state, count: bool):
+        x = self._x(context)
+        previous = self._modes(context)
+        selection = self.model.select_mode(
+            x[VELOCITIES], self._torques(context), previous,
+            self._slip_speed_tolerance)
+        mode = selection.mode
+        x[VELOCITIES] = mode.velocity_projection @ x[VELOCITIES]
+        state.get_mutable_continuous_state().SetFromVector(x)
+        xd = context.get_discrete_state_vector().CopyToVector()
+        xd[_MODES] = mode.modes
+        xd[_MODE_INDEX] = mode.index
+        if count:
+            changes = int(np.sum(xd[_MODES] != previous))
+            t = context.get_time()
+            xd[_SWITCH_COUNT] += changes
+            if t - xd[_WINDOW_START] > self._zeno_window:
+                xd[_WINDOW_START], xd[_WINDOW_COUNT] = t, 0
+            xd[_WINDOW_COUNT] += max(changes, 1)
+            if xd[_WINDOW_COUNT] > self._zeno_max:
+                raise ZenoError(
+                    f"MecanumSlipPlant: {int(xd[_WINDOW_COUNT])} mode switches "
+                    f"within {self._zeno_window} s at t = {t:.6f} s (Zeno "
+                    f"cascade). Modes {previous} -> {mode.modes}, slip "
+                    f"velocities {self.model.slip_velocities(x[VELOCITIES])}, "
+                    f"torques {self._torques(context)}. Raise "
+                    "zeno_max_switches or smooth the torque input.")
+        state.get_mutable_discrete_state().set_value(xd)
+
+    # ------------------------------------------------------------ set-up
+    def SetRollingVelocity(self, context, body_velocity):
+        """Sets q_dot = N v: every wheel rolling at body velocity v."""
+        x = self._x(context)
+        x[VELOCITIES] = self.model.rolling_velocities(body_velocity)
+        context.SetContinuousState(x)
+
+    def SetPose(self, context, pose):
+        x = self._x(context)
+        x[POSE] = pose
+        context.SetContinuousState(x)
+
+    def num_mode_switches(self, context) -> int:
+        """Total wheel mode changes since the start of the simulation."""
+        return int(context.get_discrete_state_vector().value()[_SWITCH_COUNT])

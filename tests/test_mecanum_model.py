@@ -1,0 +1,124 @@
+"""The derived model against closed-form kinematics and dynamics."""
+
+import math
+
+import numpy as np
+import pytest
+
+from systems.mecanum_model import (
+    NUM_MODES,
+    ROLL,
+    MecanumModel,
+    mode_index,
+    mode_tuple,
+)
+from systems.parameters import YoubotParameters
+
+P = YoubotParameters()
+R, A_HALF, B_HALF = P.wheel_radius_m, P.half_wheelbase_m, P.half_track_m
+L = A_HALF + B_HALF
+
+
+@pytest.fixture(scope="module")
+def model():
+    return MecanumModel(P)
+
+
+def test_null_space_gives_the_thesis_jacobian_exactly(model):
+    J_V = R / 4 * np.array([[1, 1, 1, 1], [-1, 1, 1, -1],
+                            [-1 / L, 1 / L, -1 / L, 1 / L]])
+    np.testing.assert_allclose(model.J_V, J_V, rtol=0, atol=1e-15)
+    H = np.array([[1, -1, -L], [1, 1, L], [1, 1, -L], [1, -1, L]])
+    np.testing.assert_allclose(model.H, H, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(model.J_V @ model.H / R, np.eye(3), atol=1e-14)
+    assert np.abs(model.A @ model.N).max() < 1e-14
+    assert np.linalg.matrix_rank(model.A) == 8
+
+
+def test_slip_velocity_matches_the_contact_point_velocity(model, rng):
+    # s_i computed independently: velocity of the contact point relative to
+    # the ground along e_i, the rim moving backwards at r phi_dot along x.
+    for _ in range(20):
+        q_dot = rng.normal(size=11)
+        ux, uy, w = q_dot[:3]
+        for i in range(4):
+            px, py = model.wheel_positions[i]
+            psi = model.roller_angles[i]
+            rim = np.array([ux - w * py - R * q_dot[3 + i], uy + w * px])
+            s = rim @ np.array([math.cos(psi), math.sin(psi)])
+            assert model.slip_velocities(q_dot)[i] == pytest.approx(s, abs=1e-13)
+
+
+def test_reduced_mass_matrix_adds_reflected_wheel_and_roller_inertia(model):
+    # Forward: every wheel at ux / r, rollers still. Strafe: wheels at uy / r,
+    # each roller at sqrt(2) uy / r_r. Rotation: wheels at (a+b) w / r; along
+    # n_i the contact moves at w (a - b)/sqrt2 and the rim adds
+    # w (a + b)/sqrt2, so each roller turns at sqrt(2) a w / r_r.
+    wheels = 4 * P.wheel_inertia_kgm2 / R ** 2
+    rollers = 4 * P.roller_inertia_kgm2 * 2 / P.roller_radius_m ** 2
+    assert model.M_m[0, 0] == pytest.approx(P.total_mass_kg + wheels)
+    assert model.M_m[1, 1] == pytest.approx(P.total_mass_kg + wheels + rollers)
+    assert model.M_m[2, 2] == pytest.approx(
+        P.yaw_inertia_kgm2 + wheels * L ** 2 + rollers * A_HALF ** 2)
+    off = model.M_m - np.diag(np.diag(model.M_m))
+    assert np.abs(off).max() < 1e-12
+
+
+def test_rest_with_unit_torques_matches_model_md(model):
+    # MODEL.md: tau = (1,1,1,1) N m at rest -> ux_dot = 2.8366 m/s^2 and
+    # f_e = 25.476 N on every wheel (thesis parameters, D_r irrelevant at
+    # rest).
+    sel = model.select_mode(np.zeros(11), np.ones(4), (ROLL,) * 4, 1e-4)
+    assert sel.consistent and sel.mode.modes == (ROLL,) * 4
+    q_ddot = model.accelerations(np.zeros(11),
+                                 model.bias(np.zeros(11), np.ones(4)),
+                                 sel.forces)
+    assert q_ddot[0] == pytest.approx(2.8366, abs=5e-5)
+    assert abs(q_ddot[1]) < 1e-12 and abs(q_ddot[2]) < 1e-12
+    np.testing.assert_allclose(sel.forces[::2], 25.476, atol=5e-4)
+    np.testing.assert_allclose(sel.forces[1::2], 0.0, atol=1e-12)
+
+
+def test_reduced_dynamics_equal_the_constrained_full_dynamics(model, rng):
+    # Two derivations: null-space projection (4.8)-(4.9) versus Lagrange
+    # multipliers of the 11-DoF model with all wheels stuck.
+    roll = model.mode((ROLL,) * 4)
+    for _ in range(20):
+        v = rng.normal(size=3)
+        tau = rng.normal(size=4)
+        q_dot = model.rolling_velocities(v)
+        bias = model.bias(q_dot, tau)
+        q_ddot = model.accelerations(q_dot, bias,
+                                     model.contact_forces(roll, q_dot, bias))
+        np.testing.assert_allclose(model.roll_mode_acceleration(v, tau),
+                                   q_ddot[:3], rtol=1e-10, atol=1e-10)
+        # and the constraints stay satisfied at acceleration level
+        assert np.abs(model.A @ q_ddot).max() < 1e-9
+
+
+def test_reduced_bias_is_the_body_frame_coriolis_and_damping(model):
+    v = np.array([0.3, -0.2, 0.7])
+    m = P.total_mass_kg
+    phi_dot = model.wheel_speeds_from_body_velocity(v)
+    expected = (np.array([-m * v[2] * v[1], m * v[2] * v[0], 0.0])
+                + model.A_m @ (P.wheel_damping_Nms * phi_dot))
+    np.testing.assert_allclose(model.reduced_bias(v), expected, atol=1e-12)
+
+
+def test_slip_mode_forces_sit_on_the_coulomb_circle(model, rng):
+    mu_fn = P.mu_static * P.normal_force_N
+    for index in range(NUM_MODES):
+        mode = model.mode_by_index(index)
+        q_dot = rng.normal(size=11)
+        f = model.contact_forces(mode, q_dot, model.bias(q_dot, rng.normal(size=4)))
+        mags = model.force_magnitudes(f)
+        for i, m in enumerate(mode.modes):
+            if m != ROLL:
+                assert mags[i] == pytest.approx(mu_fn, rel=1e-9)
+                assert -m * f[2 * i] > 0  # opposes the slip
+
+
+def test_mode_indexing_round_trips():
+    assert sorted(mode_index(mode_tuple(k)) for k in range(NUM_MODES)) == list(
+        range(NUM_MODES))
+    assert mode_tuple(mode_index((1, -1, 0, 1))) == (1, -1, 0, 1)
