@@ -6,7 +6,6 @@ import dataclasses
 import time
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import (
     Integrator,
@@ -15,6 +14,7 @@ from pydrake.systems.primitives import (
 )
 from pydrake.trajectories import PiecewisePolynomial
 
+from diagrams.simulation import IntegrationConfig, make_simulator
 from systems.parameters import YoubotParameters
 from systems.slip_plant import MecanumSlipPlant
 
@@ -22,17 +22,6 @@ from systems.slip_plant import MecanumSlipPlant
 LOGGED_PORTS = ("pose", "body_velocity", "wheel_speeds", "contact_forces",
                 "slip_velocities", "wheel_modes", "power")
 
-DEFAULT_ACCURACY = 1e-6
-
-
-def torque_profile(times, torques) -> PiecewisePolynomial:
-    """Piecewise-linear torque trajectory: `torques` is (len(times), 4)."""
-    times = np.asarray(times, dtype=float)
-    torques = np.asarray(torques, dtype=float)
-    if torques.shape != (len(times), 4):
-        raise ValueError(f"torques must have shape ({len(times)}, 4) to match "
-                         f"times; got {torques.shape}")
-    return PiecewisePolynomial.FirstOrderHold(times, torques.T)
 
 
 @dataclasses.dataclass
@@ -89,16 +78,15 @@ def simulate_plant(torques: PiecewisePolynomial, duration: float,
                    params: YoubotParameters | None = None, *,
                    initial_body_velocity=(0.0, 0.0, 0.0),
                    initial_pose=(0.0, 0.0, 0.0),
-                   accuracy: float = DEFAULT_ACCURACY,
+                   integration: IntegrationConfig | None = None,
                    log_period: float | None = None,
                    **plant_options) -> PlantRun:
     """Builds the plant diagram, simulates `duration` seconds, returns logs."""
     if not duration > 0:
         raise ValueError(f"duration must be > 0 s; got {duration}")
     built = build_plant_diagram(torques, params, log_period, **plant_options)
-    simulator = Simulator(built.diagram)
+    simulator = make_simulator(built.diagram, integration)
     context = simulator.get_mutable_context()
-    context.SetAccuracy(accuracy)
     plant_context = built.plant.GetMyMutableContextFromRoot(context)
     built.plant.SetPose(plant_context, initial_pose)
     built.plant.SetRollingVelocity(plant_context, initial_body_velocity)

@@ -53,6 +53,9 @@ ROLL_ROWS = np.array([1, 3, 5, 7])
 
 ROLL, SLIP_POSITIVE, SLIP_NEGATIVE = 0, 1, -1
 NUM_MODES = 3 ** NUM_WHEELS
+#: Slip accelerations this small [m/s^2] count as zero when checking that a
+#: friction force opposes the slip (round-off of the contact solve).
+_SLIP_ACCELERATION_ROUNDOFF = 1e-9
 
 
 def mode_index(modes) -> int:
@@ -100,7 +103,7 @@ class ModeDynamics:
         self.force_from_bias = -W @ (A_S * m_inv)          # |S| x 11
         self.force_from_velocity = -baumgarte_rate * W @ A_S
         self.force_from_slip = self.force_from_bias @ A_K.T  # |S| x |K|
-        mu_fn = model.params.mu_kinetic_effective * model.params.normal_force_N
+        mu_fn = model.kinetic_friction_force
         self.kinetic_force = mu_fn
         self.nominal_slip_force = -mu_fn * self.slip_signs
         # For each slipping wheel, where its rolling-direction force f_n sits
@@ -128,9 +131,20 @@ class MecanumModel:
     """All model matrices derived from one :class:`YoubotParameters`."""
 
     def __init__(self, params: YoubotParameters | None = None,
-                 baumgarte_rate: float = 10.0):
+                 baumgarte_rate: float = 10.0, friction_margin: float = 0.0):
+        """`friction_margin` scales both Coulomb limits by
+        (1 - friction_margin): the plant uses it to keep every logged force
+        inside mu_s F_N despite the finite witness isolation."""
         self.params = (params or YoubotParameters()).validate()
         p = self.params
+        if not 0.0 <= friction_margin < 1e-2:
+            raise ValueError("friction_margin must be in [0, 0.01); got "
+                             f"{friction_margin}")
+        #: Largest stuck force |F_i| [N] and kinetic friction force [N].
+        self.stick_force_limit = (p.mu_static * p.normal_force_N
+                                  * (1.0 - friction_margin))
+        self.kinetic_friction_force = (p.mu_kinetic_effective * p.normal_force_N
+                                       * (1.0 - friction_margin))
         self.wheel_positions = np.array(p.wheel_positions_m, dtype=float)
         psi = np.deg2rad(np.array(p.roller_angles_deg, dtype=float))
         self.roller_angles = psi
@@ -261,27 +275,42 @@ class MecanumModel:
                                  repeat=NUM_WHEELS)
 
     def select_mode(self, q_dot, tau, previous_modes,
-                        slip_speed_tolerance: float) -> "ModeSelection":
+                    slip_speed_tolerance: float) -> ModeSelection:
         """Chooses the wheel modes that are consistent for all wheels at once.
 
-        A wheel whose slip speed |s_i| exceeds the tolerance keeps slipping in the
-        direction of s_i. For the others (s_i ~ 0) the candidates are: rolling,
-        valid when its stuck force is strictly inside the cone
-        (|F_i| < mu_s F_N), or slipping with sign sigma, valid when the slip then
-        accelerates in that direction (sigma s_dot_i >= 0, i.e. the friction
-        opposes the slip and its acceleration). Candidates are tried in order of
-        fewest changes from `previous_modes`, then fewest slipping wheels.
+        Per wheel, with s_i its slip velocity and m_i its previous mode:
+
+        - slipping (m_i = sigma) and still sliding that way
+          (sigma s_i > tolerance): keeps slipping;
+        - rolling with |s_i| > tolerance (only possible in an initial state):
+          slips in the direction of s_i;
+        - otherwise the wheel is free: rolling is valid when its stuck force
+          is strictly inside the friction cone (|F_i| < stick_force_limit);
+          slipping
+          with sign sigma is valid when the slip then grows that way
+          (sigma s_dot_i >= 0: the friction opposes the slip and its
+          acceleration) and s_i is not already beyond the tolerance the
+          other way.
+
+        Candidates are tried in order of fewest changes from
+        `previous_modes`, then fewest slipping wheels; the first valid one is
+        returned. If none is valid the least-violating one is returned with
+        ``consistent = False``.
         """
         q_dot = np.asarray(q_dot, dtype=float)
         bias = self.bias(q_dot, tau)
         s = self.slip_velocities(q_dot)
-        limit = self.params.mu_static * self.params.normal_force_N
+        limit = self.stick_force_limit
         options = []
         for i in range(NUM_WHEELS):
-            if abs(s[i]) > slip_speed_tolerance:
-                options.append((SLIP_POSITIVE if s[i] > 0 else SLIP_NEGATIVE,))
-            else:
+            previous = int(previous_modes[i])
+            direction = SLIP_POSITIVE if s[i] > 0 else SLIP_NEGATIVE
+            if abs(s[i]) <= slip_speed_tolerance:
                 options.append((ROLL, SLIP_POSITIVE, SLIP_NEGATIVE))
+            elif previous == ROLL or previous == direction:
+                options.append((direction,))
+            else:  # crossed zero (by more than the tolerance) while slipping
+                options.append((ROLL, direction))
         previous = tuple(int(m) for m in previous_modes)
         candidates = sorted(
             itertools.product(*options),
@@ -295,12 +324,12 @@ class MecanumModel:
             magnitudes = self.force_magnitudes(f)
             violation = 0.0
             for i, m in enumerate(candidate):
-                if abs(s[i]) > slip_speed_tolerance:
+                if len(options[i]) == 1:
                     continue
                 if m == ROLL:
                     violation += max(0.0, magnitudes[i] - limit * (1 - 1e-12))
-                else:
-                    violation += max(0.0, -m * s_dot[i])
+                elif abs(s[i]) <= slip_speed_tolerance:
+                    violation += max(0.0, -m * s_dot[i] - _SLIP_ACCELERATION_ROUNDOFF)
             if violation == 0.0:
                 return ModeSelection(mode, f, True)
             if violation < best_violation:

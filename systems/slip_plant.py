@@ -91,7 +91,9 @@ class MecanumSlipPlant(LeafSystem):
     The wheel modes live in discrete state and change only in unrestricted
     update events: at initialization, and when a witness function triggers
     (rolling -> slipping when |F_i| reaches mu_s F_N; slipping -> rolling
-    when s_i crosses zero). Each event picks modes that are consistent for
+    when s_i crosses zero). Both Coulomb limits are scaled by
+    (1 - friction_margin), 1e-5 by default, which absorbs the witness
+    isolation overshoot: logged forces stay within mu_s F_N. Each event picks modes that are consistent for
     all four wheels at once (:meth:`MecanumModel.select_mode`) and projects
     the velocities onto the constraints of the wheels that roll.
 
@@ -102,6 +104,7 @@ class MecanumSlipPlant(LeafSystem):
 
     def __init__(self, params: YoubotParameters | None = None, *,
                  slip_speed_tolerance: float = 1e-4,
+                 friction_margin: float = 1e-5,
                  zeno_window_s: float = 0.01,
                  zeno_max_switches: int = 200):
         super().__init__()
@@ -111,12 +114,12 @@ class MecanumSlipPlant(LeafSystem):
         if not zeno_window_s > 0 or zeno_max_switches < 1:
             raise ValueError("zeno_window_s must be > 0 and zeno_max_switches "
                              f">= 1; got {zeno_window_s}, {zeno_max_switches}")
-        self.model = MecanumModel(params)
+        self.model = MecanumModel(params, friction_margin=friction_margin)
         self.params = self.model.params
         self._slip_speed_tolerance = slip_speed_tolerance
         self._zeno_window = zeno_window_s
         self._zeno_max = zeno_max_switches
-        self._limit = self.params.mu_static * self.params.normal_force_N
+        self._stick_limit = self.model.stick_force_limit
         self._torque_limit = self.params.torque_limit_Nm
         self._bias = np.zeros(NUM_VELOCITIES)
 
@@ -250,7 +253,7 @@ class MecanumSlipPlant(LeafSystem):
 
     def _friction_margin(self, context, i) -> float:
         f = self._solution.Eval(context)[_FORCES]
-        return self._limit - math.hypot(f[SLIP_ROWS[i]], f[ROLL_ROWS[i]])
+        return self._stick_limit - math.hypot(f[SLIP_ROWS[i]], f[ROLL_ROWS[i]])
 
     def _signed_slip(self, context, i) -> float:
         q_dot = self._x(context)[VELOCITIES]
@@ -272,6 +275,12 @@ class MecanumSlipPlant(LeafSystem):
         selection = self.model.select_mode(
             x[VELOCITIES], self._torques(context), previous,
             self._slip_speed_tolerance)
+        if not selection.consistent:
+            raise RuntimeError(
+                f"MecanumSlipPlant: no consistent wheel mode at t = "
+                f"{context.get_time():.9f} s from modes {previous}: slip "
+                f"velocities {self.model.slip_velocities(x[VELOCITIES])}, "
+                f"torques {self._torques(context)}.")
         mode = selection.mode
         x[VELOCITIES] = mode.velocity_projection @ x[VELOCITIES]
         state.get_mutable_continuous_state().SetFromVector(x)

@@ -13,7 +13,14 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from diagrams.plant_diagram import simulate_plant, torque_profile
+from diagrams.plant_diagram import simulate_plant
+from diagrams.profiles import (
+    FORWARD,
+    STRAFE_LEFT,
+    TURN_LEFT,
+    slip_demo_profile,
+    torque_profile,
+)
 from systems.mecanum_model import MecanumModel, rotation_body_to_world
 from systems.parameters import YoubotParameters
 from systems.slip_plant import MecanumSlipPlant, ZenoError
@@ -21,9 +28,6 @@ from systems.slip_plant import MecanumSlipPlant, ZenoError
 P = YoubotParameters()
 P0 = dataclasses.replace(P, wheel_damping_Nms=0.0)   # the thesis: no D_r
 MU_FN = P.mu_static * P.normal_force_N
-FORWARD = np.array([1.0, 1.0, 1.0, 1.0])
-STRAFE_LEFT = np.array([-1.0, 1.0, 1.0, -1.0])
-TURN_LEFT = np.array([-1.0, 1.0, -1.0, 1.0])
 
 
 def check_friction_bound(run):
@@ -37,10 +41,12 @@ def ramp(direction, peak, duration):
     return torque_profile([0.0, duration], [0 * direction, peak * direction])
 
 
-def first_slip_time(run):
+def slip_onset_time(run):
+    """Time of the switch to slipping: the simulator logs the state where the
+    witness triggered (still rolling), then the step after the event."""
     slipping = np.any(run["wheel_modes"] != 0, axis=1)
     assert slipping.any(), "no wheel ever slipped"
-    return run.time[np.argmax(slipping)]
+    return run.time[np.argmax(slipping) - 1]
 
 
 def test_no_slip_kinematics_under_random_smooth_torques(rng):
@@ -99,9 +105,9 @@ def test_equal_torques_start_to_slip_at_the_traction_limit():
     assert tau_star == pytest.approx(1.467, rel=1e-3)
     run = simulate_plant(ramp(FORWARD, 2.0, 2.0), 2.0, P0)
     check_friction_bound(run)
-    t_slip = first_slip_time(run)
+    t_slip = slip_onset_time(run)
     torque_at_slip = 2.0 * t_slip / 2.0  # the ramp reaches 2 N m at 2 s
-    assert torque_at_slip == pytest.approx(tau_star, rel=0.01)
+    assert torque_at_slip == pytest.approx(tau_star, rel=1e-4)
     # All four wheels start together, spinning faster than the ground: s < 0.
     assert np.all(run["wheel_modes"][-1] == -1)
 
@@ -129,25 +135,14 @@ def test_strafe_and_rotation_are_symmetric(direction, axis):
         assert np.abs(run["body_velocity"][:, others]).max() < 1e-9
     np.testing.assert_allclose(runs[0]["body_velocity"][:, axis],
                                -runs[1]["body_velocity"][:, axis], atol=1e-9)
-    t_slip = [first_slip_time(run) for run in runs]
+    t_slip = [slip_onset_time(run) for run in runs]
     assert t_slip[0] == pytest.approx(t_slip[1], abs=1e-6)
     np.testing.assert_array_equal(runs[0]["wheel_modes"][-1],
                                   -runs[1]["wheel_modes"][-1])
 
 
-def slip_and_restick_profile():
-    """A 3 N m burst (all wheels slip), then a moderate torque that re-sticks,
-    a strafe burst, a turn, and rest."""
-    t = [0.0, 0.3, 0.8, 1.0, 1.6, 2.0, 2.3, 2.8, 3.1, 3.6, 4.0]
-    tau = [0 * FORWARD, 3 * FORWARD, 3 * FORWARD, 0.3 * FORWARD,
-           0.3 * FORWARD, 2.5 * STRAFE_LEFT, 2.5 * STRAFE_LEFT,
-           0.2 * TURN_LEFT + 0.2 * FORWARD, 2.8 * TURN_LEFT,
-           0.1 * FORWARD, 0 * FORWARD]
-    return torque_profile(t, tau)
-
-
 def test_energy_balance_over_slip_and_restick():
-    run = simulate_plant(slip_and_restick_profile(), 5.0, P)
+    run = simulate_plant(slip_demo_profile(), 5.0, P)
     check_friction_bound(run)
     assert run.mode_switches >= 8
     actuator, damping, contact = run.work
@@ -158,13 +153,13 @@ def test_energy_balance_over_slip_and_restick():
 
 
 def test_every_wheel_resticks_after_a_burst():
-    run = simulate_plant(slip_and_restick_profile(), 5.0, P, log_period=1e-3)
+    run = simulate_plant(slip_demo_profile(), 5.0, P, log_period=1e-3)
     check_friction_bound(run)
     modes = run["wheel_modes"]
-    assert np.all(modes[(run.time > 0.6) & (run.time < 0.8)] != 0)
-    assert np.all(modes[run.time > 4.0] == 0)
+    assert np.all(modes[(run.time > 0.2) & (run.time < 0.35)] != 0)  # 2.5 N m
+    assert np.all(modes[run.time > 4.6] == 0)
     J_V = MecanumModel(P).J_V
-    late = run.time > 4.0
+    late = run.time > 4.6
     v, phi_dot = run["body_velocity"][late], run["wheel_speeds"][late]
     assert np.abs(v - phi_dot @ J_V.T).max() < 1e-9
     assert np.abs(run["slip_velocities"][late]).max() < 1e-9
@@ -229,5 +224,5 @@ def test_bad_plant_options_are_clear_errors():
 
 def test_zeno_guard_reports_a_switch_cascade():
     with pytest.raises(ZenoError, match="mode switches within"):
-        simulate_plant(slip_and_restick_profile(), 5.0, P,
+        simulate_plant(slip_demo_profile(), 5.0, P,
                        zeno_max_switches=3, zeno_window_s=10.0)
