@@ -58,4 +58,5 @@ def advance_with_progress(simulator: Simulator, duration: float,
         for k in range(1, chunks + 1):
             target = start + (duration - start) * k / chunks
             simulator.AdvanceTo(target)
-            bar.update(round(target - start - bar.n, 6))
+            bar.n = min(round(target - start, 6), bar.total)
+            bar.refresh()

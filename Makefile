@@ -1,0 +1,34 @@
+# Fresh machine: only Python 3.11 and make are needed.
+#   make run    set up .venv and run the main job (writes out/)
+#   make test   set up .venv and run the test suite (notebooks included)
+#   make bench  print the speed figures as JSON
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV := .venv
+STAMP := $(VENV)/.installed
+
+.PHONY: setup run test test-all bench clean
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -c 'import sys; assert sys.version_info[:2] == (3, 11), "Python 3.11 is required, found " + sys.version'
+	$(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/python -m pip install --quiet --upgrade pip
+	$(VENV)/bin/python -m pip install --quiet -e '.[test]'
+	$(VENV)/bin/python -m ipykernel install --sys-prefix --name python3 > /dev/null
+	touch $(STAMP)
+
+run: $(STAMP)
+	$(VENV)/bin/mecanum-ftc plant --out out/plant
+
+test: $(STAMP)
+	$(VENV)/bin/python -m pytest -q
+
+test-all: $(STAMP)
+	$(VENV)/bin/python -m pytest -q --runslow
+
+bench: $(STAMP)
+	$(VENV)/bin/mecanum-ftc bench
+
+clean:
+	rm -rf $(VENV) out .pytest_cache

@@ -1,0 +1,65 @@
+"""The `mecanum-ftc` command line (also `python -m diagrams`)."""
+
+import argparse
+import json
+import sys
+
+
+def _cmd_plant(args) -> int:
+    from diagrams.output import output_directory
+    from diagrams.plant_diagram import simulate_plant, write_plant_report
+    from diagrams.profiles import SLIP_DEMO_PERIOD_S, slip_demo_profile
+    from systems.parameters import YoubotParameters, load_parameters
+
+    params = load_parameters(args.params) if args.params else YoubotParameters()
+    if not args.duration > 0:
+        raise ValueError(f"--duration must be > 0 s; got {args.duration}")
+    periods = max(1, int(-(-args.duration // SLIP_DEMO_PERIOD_S)))
+    run = simulate_plant(slip_demo_profile(periods), args.duration, params,
+                         progress=not args.quiet)
+    with output_directory(args.out) as tmp:
+        summary = write_plant_report(run, params, tmp)
+    print(json.dumps({"out": args.out, **{k: summary[k] for k in (
+        "sim_time_s", "realtime_factor", "mode_switches", "slip_events",
+        "max_friction_ratio")}}, indent=2))
+    return 0
+
+
+def _cmd_bench(args) -> int:
+    from diagrams.bench import main
+    return main(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mecanum-ftc",
+        description="Fault-tolerant control of a 4-mecanum-wheel youBot: "
+                    "Drake simulations of the slip model, fault diagnosis and "
+                    "navigation-function control.")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    plant = sub.add_parser(
+        "plant", help="simulate the slip plant under the slip demonstration "
+                      "torque profile; write plots, logs and summary.json")
+    plant.add_argument("--out", default="out/plant", help="output folder")
+    plant.add_argument("--duration", type=float, default=20.0,
+                       help="simulated seconds (default 20)")
+    plant.add_argument("--params", help="youBot parameter YAML file")
+    plant.add_argument("--quiet", action="store_true", help="no progress bar")
+    plant.set_defaults(func=_cmd_plant)
+
+    bench = sub.add_parser("bench", help="print speed figures as JSON")
+    bench.add_argument("--duration", type=float, default=20.0)
+    bench.add_argument("--repeats", type=int, default=3)
+    bench.set_defaults(func=_cmd_bench)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"mecanum-ftc {args.command}: error: {e}", file=sys.stderr)
+        return 2

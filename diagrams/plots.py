@@ -1,0 +1,126 @@
+"""Matplotlib figures of plant runs (written as PNG, no display needed)."""
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from systems.parameters import WHEEL_NAMES  # noqa: E402
+
+_WHEEL_LABELS = [f"wheel {i + 1} ({name.replace('_', '-')})"
+                 for i, name in enumerate(WHEEL_NAMES)]
+
+
+def shade_slip(ax, time, modes):
+    """Shades the intervals where any wheel slips."""
+    slipping = np.any(modes != 0, axis=1)
+    edges = np.flatnonzero(np.diff(slipping.astype(int)))
+    starts = list(edges[~slipping[edges]] + 1)
+    ends = list(edges[slipping[edges]] + 1)
+    if slipping[0]:
+        starts.insert(0, 0)
+    if slipping[-1]:
+        ends.append(len(time) - 1)
+    for k, (a, b) in enumerate(zip(starts, ends)):
+        ax.axvspan(time[a], time[b], color="tab:red", alpha=0.08,
+                   label="a wheel slips" if k == 0 else None, lw=0)
+
+
+def plot_friction(run, friction_limit, path, title="Contact forces"):
+    """|F_i| and f_ei per wheel against the Coulomb bound +-mu_s F_N."""
+    fig, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True)
+    f = run["contact_forces"]
+    for i, ax in enumerate(axes):
+        ax.plot(run.time, f[:, 2 * i], lw=1, label="$f_e$ (roller axis)")
+        ax.plot(run.time, np.hypot(f[:, 2 * i], f[:, 2 * i + 1]), lw=1,
+                ls="--", label="$|F|$")
+        for sign in (1, -1):
+            ax.axhline(sign * friction_limit, color="k", lw=0.8, ls=":",
+                       label=r"$\pm\mu_s F_N$" if sign > 0 else None)
+        shade_slip(ax, run.time, run["wheel_modes"][:, [i]])
+        ax.set_ylabel(f"{_WHEEL_LABELS[i]}\nforce [N]", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8, ncol=4)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_modes(run, path):
+    fig, ax = plt.subplots(figsize=(10, 3))
+    for i in range(4):
+        ax.step(run.time, run["wheel_modes"][:, i] + 3 * (3 - i), where="post",
+                lw=1.2, label=_WHEEL_LABELS[i])
+    ax.set_yticks([3 * (3 - i) + m for i in range(4) for m in (-1, 0, 1)])
+    ax.set_yticklabels([f"w{i + 1} {name}" for i in range(4)
+                        for name in ("slip-", "roll", "slip+")], fontsize=7)
+    ax.set_xlabel("time [s]")
+    ax.set_title("Wheel modes (witness-triggered switches)")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_motion(run, path):
+    """Body velocities, wheel speeds, torques and slip velocities."""
+    fig, axes = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
+    v = run["body_velocity"]
+    for k, label in enumerate(["$u_x$ [m/s]", "$u_y$ [m/s]", r"$\omega$ [rad/s]"]):
+        axes[0].plot(run.time, v[:, k], label=label)
+    axes[0].set_ylabel("body velocity")
+    for i in range(4):
+        axes[1].plot(run.time, run["wheel_speeds"][:, i], lw=1,
+                     label=_WHEEL_LABELS[i])
+        axes[2].plot(run.time, run["wheel_torques"][:, i], lw=1)
+        axes[3].plot(run.time, run["slip_velocities"][:, i], lw=1)
+    axes[1].set_ylabel("wheel speed [rad/s]")
+    axes[2].set_ylabel("torque [N m]")
+    axes[3].set_ylabel("slip velocity $s_i$ [m/s]")
+    for ax in axes:
+        shade_slip(ax, run.time, run["wheel_modes"])
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8, ncol=4)
+    axes[1].legend(loc="upper right", fontsize=8, ncol=2)
+    axes[-1].set_xlabel("time [s]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_path(run, path, title="Path in the world frame"):
+    fig, ax = plt.subplots(figsize=(6, 6))
+    pose = run["pose"]
+    ax.plot(pose[:, 0], pose[:, 1], lw=1.2)
+    slipping = np.any(run["wheel_modes"] != 0, axis=1)
+    ax.plot(pose[slipping, 0], pose[slipping, 1], ".", ms=2, color="tab:red",
+            label="a wheel slips")
+    ax.plot(*pose[0, :2], "go", label="start")
+    ax.plot(*pose[-1, :2], "ks", label="end")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_traction_curve(torques, accelerations, limit, path):
+    """Steady forward acceleration versus equal wheel torque."""
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.plot(torques, accelerations, "o-", ms=3, label="simulated")
+    ax.axhline(limit, color="k", ls=":", label=r"$\mu g/\sqrt{2}$")
+    ax.set_xlabel("torque on every wheel [N m]")
+    ax.set_ylabel("forward acceleration [m/s$^2$]")
+    ax.set_title("Traction curve")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
