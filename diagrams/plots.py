@@ -1,12 +1,14 @@
-"""Matplotlib figures of plant runs (written as PNG, no display needed)."""
+"""Matplotlib figures of plant runs, written as PNG.
 
-import matplotlib
+Figures are made with `matplotlib.figure.Figure` directly (no pyplot state),
+so this module works under any backend, headless included, and does not
+change the backend of a notebook that imports it.
+"""
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import numpy as np
+from matplotlib.figure import Figure
 
-from systems.parameters import WHEEL_NAMES  # noqa: E402
+from systems.parameters import WHEEL_NAMES
 
 _WHEEL_LABELS = [f"wheel {i + 1} ({name.replace('_', '-')})"
                  for i, name in enumerate(WHEEL_NAMES)]
@@ -29,7 +31,8 @@ def shade_slip(ax, time, modes):
 
 def plot_friction(run, friction_limit, path, title="Contact forces"):
     """|F_i| and f_ei per wheel against the Coulomb bound +-mu_s F_N."""
-    fig, axes = plt.subplots(4, 1, figsize=(10, 9), sharex=True)
+    fig = Figure(figsize=(10, 9))
+    axes = fig.subplots(4, 1, sharex=True)
     f = run["contact_forces"]
     for i, ax in enumerate(axes):
         ax.plot(run.time, f[:, 2 * i], lw=1, label="$f_e$ (roller axis)")
@@ -46,11 +49,11 @@ def plot_friction(run, friction_limit, path, title="Contact forces"):
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def plot_modes(run, path):
-    fig, ax = plt.subplots(figsize=(10, 3))
+    fig = Figure(figsize=(10, 3))
+    ax = fig.subplots()
     for i in range(4):
         ax.step(run.time, run["wheel_modes"][:, i] + 3 * (3 - i), where="post",
                 lw=1.2, label=_WHEEL_LABELS[i])
@@ -62,12 +65,12 @@ def plot_modes(run, path):
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def plot_motion(run, path):
     """Body velocities, wheel speeds, torques and slip velocities."""
-    fig, axes = plt.subplots(4, 1, figsize=(10, 10), sharex=True)
+    fig = Figure(figsize=(10, 10))
+    axes = fig.subplots(4, 1, sharex=True)
     v = run["body_velocity"]
     for k, label in enumerate(["$u_x$ [m/s]", "$u_y$ [m/s]", r"$\omega$ [rad/s]"]):
         axes[0].plot(run.time, v[:, k], label=label)
@@ -88,11 +91,11 @@ def plot_motion(run, path):
     axes[-1].set_xlabel("time [s]")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def plot_path(run, path, title="Path in the world frame"):
-    fig, ax = plt.subplots(figsize=(6, 6))
+    fig = Figure(figsize=(6, 6))
+    ax = fig.subplots()
     pose = run["pose"]
     ax.plot(pose[:, 0], pose[:, 1], lw=1.2)
     slipping = np.any(run["wheel_modes"] != 0, axis=1)
@@ -108,19 +111,4 @@ def plot_path(run, path, title="Path in the world frame"):
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
-
-def plot_traction_curve(torques, accelerations, limit, path):
-    """Steady forward acceleration versus equal wheel torque."""
-    fig, ax = plt.subplots(figsize=(7, 4))
-    ax.plot(torques, accelerations, "o-", ms=3, label="simulated")
-    ax.axhline(limit, color="k", ls=":", label=r"$\mu g/\sqrt{2}$")
-    ax.set_xlabel("torque on every wheel [N m]")
-    ax.set_ylabel("forward acceleration [m/s$^2$]")
-    ax.set_title("Traction curve")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)

@@ -18,7 +18,7 @@ class IntegrationConfig:
     #: RK3 target accuracy (error control of the continuous state).
     integrator_accuracy: float = 1e-2
     #: Context accuracy: witness zeros are isolated to 0.01 * this [s].
-    witness_accuracy: float = 1e-5
+    witness_accuracy: float = 1e-4
     #: Largest integration step [s].
     max_step_s: float = 0.1
 

@@ -92,7 +92,7 @@ class MecanumSlipPlant(LeafSystem):
     update events: at initialization, and when a witness function triggers
     (rolling -> slipping when |F_i| reaches mu_s F_N; slipping -> rolling
     when s_i crosses zero). Both Coulomb limits are scaled by
-    (1 - friction_margin), 1e-5 by default, which absorbs the witness
+    (1 - friction_margin), 1e-4 by default, which absorbs the witness
     isolation overshoot: logged forces stay within mu_s F_N. Each event picks modes that are consistent for
     all four wheels at once (:meth:`MecanumModel.select_mode`) and projects
     the velocities onto the constraints of the wheels that roll.
@@ -104,7 +104,7 @@ class MecanumSlipPlant(LeafSystem):
 
     def __init__(self, params: YoubotParameters | None = None, *,
                  slip_speed_tolerance: float = 1e-4,
-                 friction_margin: float = 1e-5,
+                 friction_margin: float = 1e-4,
                  zeno_window_s: float = 0.01,
                  zeno_max_switches: int = 200):
         super().__init__()
