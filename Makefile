@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(VENV)/bin/mecanum-ftc plant --out out/plant
+	$(VENV)/bin/mecanum-ftc simulate scenario1 --out out/scenario1
 
 test: $(STAMP)
 	$(VENV)/bin/python -m pytest -q

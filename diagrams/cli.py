@@ -25,6 +25,24 @@ def _cmd_plant(args) -> int:
     return 0
 
 
+def _cmd_simulate(args) -> int:
+    from diagrams.closed_loop import simulate_scenario
+    from diagrams.output import output_directory
+    from diagrams.scenario import load_scenario
+    from diagrams.scenario_report import write_scenario_report
+
+    scenario = load_scenario(args.scenario)
+    if args.duration is not None:
+        if not args.duration > 0:
+            raise ValueError(f"--duration must be > 0 s; got {args.duration}")
+        scenario.duration_s = args.duration
+    run = simulate_scenario(scenario, progress=not args.quiet)
+    with output_directory(args.out) as tmp:
+        summary = write_scenario_report(run, tmp)
+    print(json.dumps({"out": args.out, **summary}, indent=2))
+    return 0
+
+
 def _cmd_bench(args) -> int:
     from diagrams.bench import main
     return main(args)
@@ -47,6 +65,18 @@ def build_parser() -> argparse.ArgumentParser:
     plant.add_argument("--params", help="youBot parameter YAML file")
     plant.add_argument("--quiet", action="store_true", help="no progress bar")
     plant.set_defaults(func=_cmd_plant)
+
+    simulate = sub.add_parser(
+        "simulate", help="simulate a scenario (a YAML file or a shipped name: "
+                         "scenario1, scenario2, scenario3, lab); write "
+                         "summary.json, figures, replay.html and logs")
+    simulate.add_argument("scenario", help="scenario YAML or shipped name")
+    simulate.add_argument("--out", required=True, help="output folder")
+    simulate.add_argument("--duration", type=float,
+                          help="override the scenario's duration_s")
+    simulate.add_argument("--quiet", action="store_true",
+                          help="no progress bar")
+    simulate.set_defaults(func=_cmd_simulate)
 
     bench = sub.add_parser("bench", help="print speed figures as JSON")
     bench.add_argument("--duration", type=float, default=20.0)

@@ -22,6 +22,7 @@ def output_directory(path):
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    os.chmod(tmp, 0o755)  # mkdtemp makes it private
     if os.path.isdir(path):
         shutil.rmtree(path)
     os.replace(tmp, path)

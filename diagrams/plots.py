@@ -112,3 +112,65 @@ def plot_path(run, path, title="Path in the world frame"):
     fig.tight_layout()
     fig.savefig(path, dpi=110)
 
+
+
+def plot_workspace(nf, path_xy, start, goal, out, fault_xy=None,
+                   title="Workspace and path"):
+    """Workspace, obstacles, potential-field contours, start, goal, path and
+    the fault instant (thesis figures 5-2, 5-3, 5-7, 5-16, 5-20)."""
+    ws = nf.workspace
+    fig = Figure(figsize=(7, 7))
+    ax = fig.subplots()
+    n = 161
+    xs = np.linspace(ws.center[0] - ws.radius, ws.center[0] + ws.radius, n)
+    ys = np.linspace(ws.center[1] - ws.radius, ws.center[1] + ws.radius, n)
+    phi = np.full((n, n), np.nan)
+    for a, y in enumerate(ys):
+        for b, x in enumerate(xs):
+            if nf.is_free((x, y, goal[2])):
+                phi[a, b] = nf.value((x, y, goal[2]))
+    contour = ax.contourf(xs, ys, phi, levels=np.linspace(0, 1, 21),
+                          cmap="viridis", alpha=0.8)
+    fig.colorbar(contour, ax=ax, shrink=0.8, label=r"$\varphi$ (heading at goal)")
+    t = np.linspace(0, 2 * np.pi, 200)
+    ax.plot(ws.center[0] + ws.radius * np.cos(t),
+            ws.center[1] + ws.radius * np.sin(t), "k", lw=2)
+    for o in ws.obstacles:
+        ax.fill(o.center[0] + o.radius * np.cos(t),
+                o.center[1] + o.radius * np.sin(t), color="tab:red")
+    ax.plot(path_xy[:, 0], path_xy[:, 1], color="white", lw=2, label="path")
+    ax.plot(*start[:2], "o", color="tab:orange", ms=9, label="start")
+    ax.plot(*goal[:2], "*", color="tab:green", ms=14, label="goal")
+    for q, style in ((start, "tab:orange"), (goal, "tab:green")):
+        ax.arrow(q[0], q[1], 0.25 * np.cos(q[2]), 0.25 * np.sin(q[2]),
+                 width=0.01, color=style)
+    if fault_xy is not None:
+        ax.plot(*fault_xy, "X", color="tab:red", ms=12, label="fault")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title)
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+
+
+def plot_signals(time, values, labels, ylabel, out, title, fault_time=None,
+                 bounds=None):
+    """One panel per column group: a simple time plot (thesis 5-4 .. 5-9)."""
+    fig = Figure(figsize=(10, 4))
+    ax = fig.subplots()
+    for k, label in enumerate(labels):
+        ax.plot(time, values[:, k], lw=1, label=label)
+    if bounds is not None:
+        for b in bounds:
+            ax.axhline(b, color="k", ls=":", lw=0.8)
+    if fault_time is not None:
+        ax.axvline(fault_time, color="tab:red", ls="--", lw=1, label="fault")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, ncol=min(len(labels) + 1, 5), loc="upper right")
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)

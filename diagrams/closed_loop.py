@@ -1,0 +1,179 @@
+"""The closed loop of the thesis's simulations (section 5.3) as one Diagram:
+
+    NavigationFunctionController -> WheelFaultInjector -> WheelActuators
+        -> MecanumSlipPlant -> (pose, body_velocity) -> controller,
+
+with the controller's fault_state from a FaultOracle (the injected truth
+after a delay) or from any system the caller plugs in.
+"""
+
+import dataclasses
+import time
+
+import numpy as np
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput
+
+from diagrams.scenario import ScenarioConfig
+from diagrams.simulation import advance_with_progress, make_simulator
+from systems.faults import FaultOracle, WheelActuators, WheelFaultInjector
+from systems.navigation_controller import NavigationFunctionController
+from systems.navigation_function import wrap_angle
+from systems.slip_plant import MecanumSlipPlant
+
+PLANT_LOGS = ("pose", "body_velocity", "wheel_speeds", "wheel_angles",
+              "contact_forces", "slip_velocities", "wheel_modes")
+
+
+@dataclasses.dataclass
+class ClosedLoop:
+    diagram: object
+    plant: MecanumSlipPlant
+    controller: NavigationFunctionController
+    injector: WheelFaultInjector
+    actuators: WheelActuators
+    fault_state_system: object
+    loggers: dict
+
+
+def build_closed_loop(scenario: ScenarioConfig, fault_state_source=None
+                      ) -> ClosedLoop:
+    """Builds the scenario's diagram.
+
+    `fault_state_source(builder, plant, injector)` may add systems and must
+    return the OutputPort that feeds the controller's fault_state (4); by
+    default a FaultOracle reports the injected faults after
+    scenario.faults.oracle_delay_s.
+    """
+    scenario.validate()
+    params = scenario.robot
+    builder = DiagramBuilder()
+    plant = builder.AddNamedSystem("plant", MecanumSlipPlant(params))
+    controller = builder.AddNamedSystem(
+        "controller", NavigationFunctionController(
+            plant.model, scenario.workspace.build(), scenario.goal,
+            scenario.controller, control_heading=scenario.control_heading,
+            allow_blocked_passages=scenario.workspace.allow_blocked_passages))
+    controller.check_start(scenario.start)
+    injector = builder.AddNamedSystem("fault_injector", WheelFaultInjector(
+        scenario.faults.wheels, scenario.faults.time_s))
+    actuators = builder.AddNamedSystem("actuators", WheelActuators(
+        params.torque_limit_Nm, scenario.actuator_time_constant_s))
+    builder.Connect(controller.GetOutputPort("wheel_torques"),
+                    injector.GetInputPort("commanded_torques"))
+    builder.Connect(injector.GetOutputPort("applied_torques"),
+                    actuators.GetInputPort("torque_command"))
+    builder.Connect(actuators.GetOutputPort("wheel_torques"),
+                    plant.GetInputPort("wheel_torques"))
+    builder.Connect(plant.GetOutputPort("pose"), controller.GetInputPort("pose"))
+    builder.Connect(plant.GetOutputPort("body_velocity"),
+                    controller.GetInputPort("body_velocity"))
+    if fault_state_source is None:
+        oracle = builder.AddNamedSystem("fault_oracle", FaultOracle(
+            scenario.faults.wheels, scenario.faults.time_s,
+            scenario.faults.oracle_delay_s))
+        fault_port = oracle.GetOutputPort("fault_state")
+        fault_system = oracle
+    else:
+        fault_port = fault_state_source(builder, plant, injector)
+        fault_system = fault_port.get_system()
+    builder.Connect(fault_port, controller.GetInputPort("fault_state"))
+
+    period = scenario.log_period_s
+    loggers = {name: LogVectorOutput(plant.GetOutputPort(name), builder, period)
+               for name in PLANT_LOGS}
+    loggers["wheel_torques"] = LogVectorOutput(
+        actuators.GetOutputPort("wheel_torques"), builder, period)
+    loggers["commanded_torques"] = LogVectorOutput(
+        controller.GetOutputPort("wheel_torques"), builder, period)
+    loggers["fault_state"] = LogVectorOutput(fault_port, builder, period)
+    return ClosedLoop(builder.Build(), plant, controller, injector, actuators,
+                      fault_system, loggers)
+
+
+@dataclasses.dataclass
+class ScenarioRun:
+    scenario: ScenarioConfig
+    time: np.ndarray
+    signals: dict
+    wall_time_s: float
+    mode_switches: int
+    loop: ClosedLoop
+
+    def __getitem__(self, name):
+        return self.signals[name]
+
+
+def simulate_scenario(scenario: ScenarioConfig, progress: bool = False,
+                      fault_state_source=None) -> ScenarioRun:
+    loop = build_closed_loop(scenario, fault_state_source)
+    simulator = make_simulator(loop.diagram, scenario.integration)
+    context = simulator.get_mutable_context()
+    plant_context = loop.plant.GetMyMutableContextFromRoot(context)
+    loop.plant.SetPose(plant_context, scenario.start)
+    start = time.perf_counter()
+    advance_with_progress(simulator, scenario.duration_s, scenario.name,
+                          show=progress)
+    wall = time.perf_counter() - start
+    signals, t = {}, None
+    for name, logger in loop.loggers.items():
+        log = logger.FindLog(context)
+        t = log.sample_times() if t is None else t
+        signals[name] = log.data().T.copy()
+    return ScenarioRun(scenario, t, signals, wall,
+                       loop.plant.num_mode_switches(plant_context), loop)
+
+
+def goal_errors(run: ScenarioRun):
+    """Position error [m] and wrapped heading error [rad] per sample."""
+    goal = np.asarray(run.scenario.goal)
+    pose = run["pose"]
+    position = np.hypot(pose[:, 0] - goal[0], pose[:, 1] - goal[1])
+    heading = np.abs([wrap_angle(th - goal[2]) for th in pose[:, 2]])
+    return position, heading
+
+
+def summarize_scenario(run: ScenarioRun) -> dict:
+    sc = run.scenario
+    position, heading = goal_errors(run)
+    inside = position <= sc.position_tolerance_m
+    if sc.control_heading:
+        inside &= heading <= sc.heading_tolerance_rad
+    outside = np.flatnonzero(~inside)
+    reached = bool(inside[-1])
+    time_to_goal = None
+    if reached:
+        first_in = 0 if outside.size == 0 else outside[-1] + 1
+        time_to_goal = float(run.time[first_in])
+    nf = run.loop.controller.navigation_function(0)
+    clearance = np.array([nf.clearance(p[:2]) for p in run["pose"]])
+    f = run["contact_forces"]
+    limit = sc.robot.mu_static * sc.robot.normal_force_N
+    modes = run["wheel_modes"]
+    slipping = np.any(modes != 0, axis=1)
+    sim_time = float(run.time[-1])
+    return {
+        "scenario": sc.name,
+        "description": sc.description,
+        "sim_time_s": sim_time,
+        "wall_time_s": run.wall_time_s,
+        "realtime_factor": sim_time / run.wall_time_s,
+        "reached_goal": reached,
+        "time_to_goal_s": time_to_goal,
+        "final_position_error_m": float(position[-1]),
+        "final_heading_error_rad": float(heading[-1]),
+        "heading_controlled": sc.control_heading,
+        "min_clearance_m": float(clearance.min()),
+        "collided": bool(clearance.min() < 0),
+        "max_abs_torque_Nm": float(np.abs(run["wheel_torques"]).max()),
+        "max_friction_ratio": float(
+            (np.hypot(f[:, ::2], f[:, 1::2]) / limit).max()),
+        "slip_events": int(np.sum((modes[1:] != 0) & (modes[:-1] == 0))),
+        "mode_switches": run.mode_switches,
+        "slip_time_fraction": float(slipping.mean()),
+        "faults": {"wheels": list(sc.faults.wheels),
+                   "time_s": sc.faults.time_s,
+                   "oracle_delay_s": sc.faults.oracle_delay_s},
+    }
+
+

@@ -1,0 +1,129 @@
+"""Scenario files: YAML loaded into dataclasses with pydrake.common.yaml."""
+
+# No `from __future__ import annotations`: pydrake.common.yaml needs the
+# field types at run time.
+import dataclasses
+import math
+import os
+import typing
+
+from pydrake.common.yaml import yaml_load_typed
+
+from diagrams.simulation import IntegrationConfig
+from systems.navigation_controller import ControllerConfig
+from systems.navigation_function import CircularObstacle, Workspace
+from systems.parameters import YoubotParameters
+
+SCENARIO_DIR = os.path.join(os.path.dirname(os.path.dirname(
+    os.path.abspath(__file__))), "config", "scenarios")
+
+
+@dataclasses.dataclass
+class ObstacleConfig:
+    center: typing.List[float] = dataclasses.field(
+        default_factory=lambda: [0.0, 0.0])
+    radius: float = 0.1
+
+
+@dataclasses.dataclass
+class WorkspaceConfig:
+    center: typing.List[float] = dataclasses.field(
+        default_factory=lambda: [0.0, 0.0])
+    radius: float = 2.5
+    obstacles: typing.List[ObstacleConfig] = dataclasses.field(
+        default_factory=list)
+    #: Accept gaps narrower than the robot (between obstacles or an obstacle
+    #: and the wall): the navigation function then treats them as closed.
+    allow_blocked_passages: bool = False
+
+    def build(self) -> Workspace:
+        return Workspace(tuple(self.center), self.radius, tuple(
+            CircularObstacle(tuple(o.center), o.radius) for o in self.obstacles))
+
+
+@dataclasses.dataclass
+class FaultConfig:
+    #: Faulty wheels (1..4 = front-left, front-right, rear-left, rear-right).
+    wheels: typing.List[int] = dataclasses.field(default_factory=list)
+    #: When the faulty wheels stop receiving torque [s].
+    time_s: float = 0.0
+    #: The oracle reports the fault to the controller this much later [s].
+    oracle_delay_s: float = 0.0
+
+
+@dataclasses.dataclass
+class ScenarioConfig:
+    name: str = "scenario"
+    description: str = ""
+    duration_s: float = 60.0
+    start: typing.List[float] = dataclasses.field(
+        default_factory=lambda: [0.0, 0.0, 0.0])
+    goal: typing.List[float] = dataclasses.field(
+        default_factory=lambda: [0.0, 0.0, 0.0])
+    #: False: only the goal position is controlled (two faulty wheels).
+    control_heading: bool = True
+    #: Goal tolerances for "reached".
+    position_tolerance_m: float = 0.02
+    heading_tolerance_rad: float = math.radians(2.0)
+    workspace: WorkspaceConfig = dataclasses.field(default_factory=WorkspaceConfig)
+    robot: YoubotParameters = dataclasses.field(default_factory=YoubotParameters)
+    faults: FaultConfig = dataclasses.field(default_factory=FaultConfig)
+    controller: ControllerConfig = dataclasses.field(
+        default_factory=ControllerConfig)
+    #: Time constant of the wheel actuators' torque response [s].
+    actuator_time_constant_s: float = 0.005
+    integration: IntegrationConfig = dataclasses.field(
+        default_factory=IntegrationConfig)
+    #: Log period of the recorded signals [s].
+    log_period_s: float = 0.01
+
+    def validate(self) -> "ScenarioConfig":
+        def positive(field, value):
+            if not (isinstance(value, (int, float)) and math.isfinite(value)
+                    and value > 0):
+                raise ValueError(f"{self.name}: {field} = {value!r} is "
+                                 "invalid: must be > 0")
+        positive("duration_s", self.duration_s)
+        positive("position_tolerance_m", self.position_tolerance_m)
+        positive("heading_tolerance_rad", self.heading_tolerance_rad)
+        positive("actuator_time_constant_s", self.actuator_time_constant_s)
+        positive("log_period_s", self.log_period_s)
+        for field in ("start", "goal"):
+            value = getattr(self, field)
+            if len(value) != 3 or not all(math.isfinite(v) for v in value):
+                raise ValueError(f"{self.name}: {field} must be [x, y, theta] "
+                                 f"(finite); got {value}")
+        wheels = self.faults.wheels
+        if len(set(wheels)) != len(wheels) or len(wheels) > 2 or any(
+                w not in (1, 2, 3, 4) for w in wheels):
+            raise ValueError(f"{self.name}: faults.wheels must be at most two "
+                             f"distinct wheel numbers in 1..4; got {wheels}")
+        if not (math.isfinite(self.faults.time_s) and self.faults.time_s >= 0):
+            raise ValueError(f"{self.name}: faults.time_s must be >= 0; got "
+                             f"{self.faults.time_s}")
+        if len(wheels) == 2 and self.control_heading:
+            raise ValueError(f"{self.name}: two faulty wheels leave two torques "
+                             "for three degrees of freedom: set "
+                             "control_heading: false")
+        self.robot.validate()
+        self.controller.validate()
+        self.integration.validate()
+        return self
+
+
+def load_scenario(path) -> ScenarioConfig:
+    """Loads a scenario file, or a shipped one by name ('scenario1', ...)."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        shipped = os.path.join(SCENARIO_DIR, path if path.endswith(".yaml")
+                               else path + ".yaml")
+        if not os.path.exists(shipped):
+            names = sorted(f[:-5] for f in os.listdir(SCENARIO_DIR))
+            raise FileNotFoundError(f"no scenario file {path!r} (shipped: "
+                                    f"{', '.join(names)})")
+        path = shipped
+    try:
+        scenario = yaml_load_typed(schema=ScenarioConfig, filename=path)
+    except RuntimeError as e:
+        raise ValueError(f"{path}: {e}") from e
+    return scenario.validate()

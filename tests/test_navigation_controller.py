@@ -1,0 +1,145 @@
+"""The controller's law against its Lyapunov identity and the allocation."""
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+
+from systems.mecanum_model import MecanumModel
+from systems.navigation_controller import (
+    ControllerConfig,
+    GainSet,
+    NavigationFunctionController,
+)
+from systems.navigation_function import CircularObstacle, Workspace
+from systems.parameters import YoubotParameters
+
+WORKSPACE = Workspace((0.0, 0.0), 2.5, (CircularObstacle((-0.6, 1.2), 0.1),
+                                        CircularObstacle((0.4, 0.1), 0.2)))
+GOAL = (-0.5, -1.5, -math.pi / 6)
+# A large torque limit keeps the law unsaturated for the identities.
+MODEL = MecanumModel(YoubotParameters(torque_limit_Nm=1e6))
+
+
+def controller(config=None, **kwargs):
+    # No speed limit: the identities below are those of the thesis's law.
+    config = config or ControllerConfig()
+    config.max_speed_mps = 1e9
+    return NavigationFunctionController(MODEL, WORKSPACE, GOAL, config,
+                                        **kwargs)
+
+
+def random_states(rng, nf, n=20):
+    while n:
+        pose = np.array([rng.uniform(-2, 2), rng.uniform(-2, 2),
+                         rng.uniform(-math.pi, math.pi)])
+        if nf.is_free(pose) and nf.clearance(pose) > 0.05:
+            n -= 1
+            yield pose, rng.normal(scale=0.3, size=3)
+
+
+def J_I(theta):
+    c, s = math.cos(theta), math.sin(theta)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+@pytest.mark.parametrize("faulty", [(), (0,), (1,), (2,), (3,)])
+def test_lyapunov_derivative_in_roll_mode(rng, faulty):
+    # L = phi + |V - u_d|^2 / 2 must decrease as
+    # -k_NF |J_I^T grad phi|^2 - K |e_v|^2 (roll mode, no saturation).
+    ctrl = controller()
+    gains = ControllerConfig().nominal if not faulty else ControllerConfig().one_fault
+    nf = ctrl.navigation_function(len(faulty))
+    for pose, v in random_states(rng, nf):
+        tau = ctrl.compute_torques(pose, v, faulty)
+        assert np.all(tau[list(faulty)] == 0)
+        v_dot = MODEL.roll_mode_acceleration(v, tau)
+        grad = nf.gradient(pose)
+        u_d = -gains.k_nf * J_I(pose[2]).T @ grad
+        # u_d_dot by central differences along the motion
+        h = 1e-6
+        q_dot = J_I(pose[2]) @ v
+
+        def u_d_at(s):
+            q = pose + s * q_dot
+            return -gains.k_nf * J_I(q[2]).T @ nf.gradient(q)
+        u_d_dot = (u_d_at(h) - u_d_at(-h)) / (2 * h)
+        e = v - u_d
+        L_dot = grad @ q_dot + e @ (v_dot - u_d_dot)
+        expected = (-gains.k_nf * np.sum((J_I(pose[2]).T @ grad) ** 2)
+                    - gains.K * e @ e)
+        assert L_dot == pytest.approx(expected, rel=1e-5, abs=1e-9)
+
+
+@pytest.mark.parametrize("pair", [p for p in itertools.combinations(range(4), 2)
+                                  if p not in ((0, 3), (1, 2))])
+def test_adjacent_pairs_track_the_position_acceleration(rng, pair):
+    gains = GainSet(2.0, 2.0, 10.0)
+    ctrl = controller(config=ControllerConfig(two_faults=gains),
+                      control_heading=False)
+    nf = ctrl.navigation_function(2)
+    for pose, v in random_states(rng, nf, 10):
+        tau = ctrl.compute_torques(pose, v, pair)
+        assert np.all(tau[list(pair)] == 0)
+        v_dot = MODEL.roll_mode_acceleration(v, tau)
+        grad = nf.gradient(pose)
+        assert grad[2] == 0.0  # position only
+        u_d = -gains.k_nf * J_I(pose[2]).T @ grad
+        h = 1e-6
+        q_dot = J_I(pose[2]) @ v
+
+        def u_d_at(s):
+            q = pose + s * q_dot
+            return -gains.k_nf * J_I(q[2]).T @ nf.gradient(q)
+        u_d_dot = (u_d_at(h) - u_d_at(-h)) / (2 * h)
+        wanted = u_d_dot + u_d / gains.k_nf - gains.K * (v - u_d)
+        np.testing.assert_allclose(v_dot[:2], wanted[:2], rtol=1e-5, atol=1e-8)
+
+
+@pytest.mark.parametrize("pair", [(0, 3), (1, 2)])
+def test_diagonal_pairs_push_along_one_body_direction(rng, pair):
+    ctrl = controller(control_heading=False)
+    nf = ctrl.navigation_function(2)
+    healthy = [i for i in range(4) if i not in pair]
+    d = MODEL.A_m[:2, healthy[0]]
+    for pose, v in random_states(rng, nf, 10):
+        tau = ctrl.compute_torques(pose, v, pair)
+        force = MODEL.A_m[:2] @ tau
+        # the planar force is parallel to the wheels' common push direction
+        assert abs(force[0] * d[1] - force[1] * d[0]) < 1e-9 * (1 + np.abs(force).max())
+
+
+def test_saturation_scales_the_whole_command():
+    params = YoubotParameters()
+    ctrl = NavigationFunctionController(MecanumModel(params), WORKSPACE, GOAL,
+                                        ControllerConfig(max_speed_mps=1e9))
+    unsaturated = controller().compute_torques(np.array([1.5, 0.5, 0.3]),
+                                               np.array([2.0, -1.0, 0.5]))
+    tau = ctrl.compute_torques(np.array([1.5, 0.5, 0.3]),
+                               np.array([2.0, -1.0, 0.5]))
+    assert np.abs(unsaturated).max() > params.torque_limit_Nm
+    assert np.abs(tau).max() == pytest.approx(params.torque_limit_Nm)
+    np.testing.assert_allclose(tau / np.linalg.norm(tau),
+                               unsaturated / np.linalg.norm(unsaturated))
+
+
+def test_speed_limit_caps_the_desired_velocity():
+    ctrl = NavigationFunctionController(MODEL, WORKSPACE, GOAL,
+                                        ControllerConfig(max_speed_mps=0.3))
+    nf = ctrl.navigation_function(0)
+    pose = np.array([1.0, -1.0, 0.0])  # steep part of phi
+    u_raw = -2.5 * J_I(0.0).T @ nf.gradient(pose)
+    assert np.hypot(*u_raw[:2]) > 0.3
+    # at u = u_d (no velocity error) the commanded acceleration is finite
+    # and the command's direction follows the scaled u_d
+    u_d = u_raw * 0.3 / np.hypot(*u_raw[:2])
+    tau = ctrl.compute_torques(pose, u_d)
+    assert np.all(np.isfinite(tau))
+
+
+def test_bad_gains_and_start_are_clear_errors():
+    with pytest.raises(ValueError, match="controller.one_fault.K"):
+        controller(config=ControllerConfig(one_fault=GainSet(1.2, 9.0, -1.0)))
+    with pytest.raises(ValueError, match="obstacle"):
+        controller().check_start((0.4, 0.2, 0.0))
