@@ -47,8 +47,24 @@ def bench_plant(duration_s: float = 20.0, repeats: int = 3,
     return best
 
 
+def bench_closed_loop(name: str = "scenario1", repeats: int = 3) -> dict:
+    """Closed-loop real-time factor of a shipped scenario (best of
+    `repeats`), logging included as `mecanum-ftc simulate` runs it."""
+    from diagrams.closed_loop import simulate_scenario
+    from diagrams.scenario import load_scenario
+
+    scenario = load_scenario(name)
+    best = min((simulate_scenario(scenario) for _ in range(repeats)),
+               key=lambda run: run.wall_time_s)
+    return {"scenario": name, "sim_time_s": scenario.duration_s,
+            "wall_time_s": round(best.wall_time_s, 4),
+            "realtime_factor": round(scenario.duration_s / best.wall_time_s, 1),
+            "mode_switches": best.mode_switches}
+
+
 def run_bench(duration_s: float = 20.0, repeats: int = 3) -> dict:
-    return {"plant": bench_plant(duration_s, repeats)}
+    return {"plant": bench_plant(duration_s, repeats),
+            "closed_loop": bench_closed_loop("scenario1", repeats)}
 
 
 def main(args) -> int:

@@ -58,7 +58,7 @@ def _nominal():
 
 
 def _one_fault():
-    return GainSet(k=2.0, k_nf=2.5, K=50.0)
+    return GainSet(k=1.2, k_nf=9.0, K=190.0)
 
 
 def _two_faults():
@@ -69,9 +69,9 @@ def _two_faults():
 class ControllerConfig:
     """Gain schedule (by the number of wheels believed faulty) and timing.
 
-    The defaults are tuned for the torque-limited slipping plant; the
-    thesis's own gains are `thesis_gain_preset()` (see its docstring for why
-    they are not the defaults). `heading_kp` and `heading_kd` [1/s^2, 1/s]
+    The one-fault gains are the thesis's; the nominal and two-fault gains
+    differ from it (`thesis_gain_preset()` holds the thesis's three sets and
+    its docstring says why). `heading_kp` and `heading_kd` [1/s^2, 1/s]
     steer the diagonal two-fault case."""
     nominal: GainSet = dataclasses.field(default_factory=_nominal)
     one_fault: GainSet = dataclasses.field(default_factory=_one_fault)
@@ -101,11 +101,16 @@ def thesis_gain_preset() -> ControllerConfig:
     """The thesis's gains (section 5.3): nominal (k, k_NF, K) = (2, 2, 50),
     one faulty wheel (1.2, 9, 190), two faulty wheels (1.3, 120, 5).
 
-    In this plant the nominal set reaches the goal of scenario 1 but never
-    loads a wheel past 91 % of its friction limit. The one-fault set
-    (k = 1.2 steepens phi about 8 times at the start, k_NF = 9 on top of
-    that) asks for more than 2 m/s and drives the robot into the wall. The
-    two-fault set (k_NF = 120) does the same. The defaults replace them.
+    In this plant, with the speed limit on u_d:
+    - the nominal set reaches scenario 1's goal, but its largest friction
+      load is 91 % of mu_s F_N (at the start), so no wheel ever slips. The
+      thesis reports slip in scenario 1. k_NF = 2.5 reproduces it (at the
+      start transient, not at t = 16 s as in the thesis) and is the default;
+    - the one-fault set works (every single fault at t = 5 s reaches the
+      goal pose) and is the default;
+    - the two-fault set (k_NF = 120, K = 5) asks for far more speed than the
+      slipping plant can brake from and drives scenario 3 into the wall.
+      The default is (2, 2, 10).
     """
     return ControllerConfig(nominal=GainSet(2.0, 2.0, 50.0),
                             one_fault=GainSet(1.2, 9.0, 190.0),
