@@ -1,0 +1,281 @@
+"""Pose measurement and the residual generator of thesis (3.20)-(3.25).
+
+The residual generator is derived from the structural analysis of
+`systems.structural_analysis.youbot_kinematic_model()`: its three MSO sets
+that admit integral causality, each with its differential constraint as the
+residual equation, give computation sequences such as
+[(c7, u_x), (c8, u_y), (c1, x_dot)] followed by r1 = x - integral(x_dot).
+This module maps each constraint of those sequences to its numeric form and
+evaluates them in the computed order; nothing about the residuals is typed
+by hand except the meaning of each constraint.
+"""
+
+import dataclasses
+import math
+
+import numpy as np
+from pydrake.systems.framework import LeafSystem
+
+from systems.mecanum_model import MecanumModel
+from systems import structural_analysis as sa
+
+
+@dataclasses.dataclass
+class PoseNoiseConfig:
+    """Pose measurement: sampled at `rate_hz` with Gaussian noise."""
+    rate_hz: float = 30.0
+    position_sigma_m: float = 0.002
+    heading_sigma_rad: float = math.radians(0.3)
+    seed: int = 0
+
+    def validate(self) -> "PoseNoiseConfig":
+        if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise ValueError(f"noise.rate_hz = {self.rate_hz!r} is invalid: "
+                             "must be > 0")
+        for field in ("position_sigma_m", "heading_sigma_rad"):
+            value = getattr(self, field)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"noise.{field} = {value!r} is invalid: "
+                                 "must be >= 0")
+        return self
+
+
+class NoisyPoseSensor(LeafSystem):
+    """Samples the true pose at a fixed rate and adds Gaussian noise
+    (deterministic: the noise of sample k comes from the seed and k).
+
+    .. pydrake_system::
+
+        name: NoisyPoseSensor
+        input_ports:
+        - true_pose
+        output_ports:
+        - measured_pose
+    """
+
+    def __init__(self, config: PoseNoiseConfig | None = None):
+        super().__init__()
+        self._config = (config or PoseNoiseConfig()).validate()
+        c = self._config
+        self._sigma = np.array([c.position_sigma_m, c.position_sigma_m,
+                                c.heading_sigma_rad])
+        self._in = self.DeclareVectorInputPort("true_pose", 3)
+        # measured pose (3) and the sample counter
+        self._state = self.DeclareDiscreteState(4)
+        self.DeclarePeriodicDiscreteUpdateEvent(1.0 / c.rate_hz, 0.0,
+                                                self._sample)
+        self.DeclareInitializationDiscreteUpdateEvent(self._sample)
+        self.DeclareVectorOutputPort(
+            "measured_pose", 3,
+            lambda ctx, out: out.SetFromVector(
+                ctx.get_discrete_state(self._state).value()[:3]),
+            prerequisites_of_calc={self.xd_ticket()})
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self._config.rate_hz
+
+    def _sample(self, context, discrete_state):
+        k = int(context.get_discrete_state(self._state).value()[3])
+        noise = np.random.default_rng(
+            [self._config.seed, k]).standard_normal(3) * self._sigma
+        measured = self._in.Eval(context) + noise
+        discrete_state.get_mutable_vector(self._state).SetFromVector(
+            np.concatenate([measured, [k + 1]]))
+
+
+@dataclasses.dataclass
+class ResidualConfig:
+    """Thresholds of (3.25) and the persistence of a flag."""
+    position_threshold_m: float = 0.015
+    #: The thesis's 2 degrees.
+    heading_threshold_rad: float = math.radians(2.0)
+    #: A flag rises after this many consecutive samples over its threshold.
+    persistence_samples: int = 3
+    #: Samples averaged for the pose at the start of a motion.
+    start_samples: int = 6
+
+    def validate(self) -> "ResidualConfig":
+        for field in ("position_threshold_m", "heading_threshold_rad"):
+            value = getattr(self, field)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"residuals.{field} = {value!r} is invalid: "
+                                 "must be > 0")
+        for field in ("persistence_samples", "start_samples"):
+            if getattr(self, field) < 1:
+                raise ValueError(f"residuals.{field} must be >= 1")
+        return self
+
+    @property
+    def thresholds(self) -> np.ndarray:
+        return np.array([self.position_threshold_m, self.position_threshold_m,
+                         self.heading_threshold_rad])
+
+
+def residual_program(model: sa.StructuralModel | None = None):
+    """The residual generators derived from the structural model: a list of
+    (residual constraint, measured variable, integrated variable,
+    computation sequence), one per MSO that admits integral causality,
+    ordered as r1 (x), r2 (y), r3 (theta)."""
+    model = model or sa.youbot_kinematic_model()
+    programs = []
+    for mso in sa.realizable_msos(model, "int"):
+        for residual in sa.admissible_residual_equations(model, mso, "int"):
+            constraint = model.constraint(residual)
+            if not constraint.is_differential:
+                continue
+            sequence = sa.computation_sequence(model, mso, residual,
+                                               causality="int")
+            programs.append((residual, constraint.integrated,
+                             constraint.derivative, tuple(sequence)))
+    order = {"x": 0, "y": 1, "theta": 2}
+    programs.sort(key=lambda p: order[p[1]])
+    if [p[1] for p in programs] != ["x", "y", "theta"]:
+        raise RuntimeError(f"unexpected residual programs: {programs}")
+    return programs
+
+
+def _constraint_functions(model: MecanumModel):
+    """Numeric form of each constraint of youbot_kinematic_model(): the
+    function computing its matched variable from a dict of known values."""
+    J = model.J_V
+
+    def wheel_speeds(v):
+        return np.array([v["phi_dot_1"], v["phi_dot_2"], v["phi_dot_3"],
+                         v["phi_dot_4"]])
+
+    return {
+        ("c7", "u_x"): lambda v: float(J[0] @ wheel_speeds(v)),
+        ("c8", "u_y"): lambda v: float(J[1] @ wheel_speeds(v)),
+        ("c9", "omega"): lambda v: float(J[2] @ wheel_speeds(v)),
+        ("c1", "x_dot"): lambda v: (math.cos(v["theta"]) * v["u_x"]
+                                    - math.sin(v["theta"]) * v["u_y"]),
+        ("c2", "y_dot"): lambda v: (math.sin(v["theta"]) * v["u_x"]
+                                    + math.cos(v["theta"]) * v["u_y"]),
+        ("c3", "theta_dot"): lambda v: v["omega"],
+    }
+
+
+class ResidualGenerator(LeafSystem):
+    """Residuals r1, r2, r3 of (3.20)-(3.24) and their flags (3.25).
+
+    .. pydrake_system::
+
+        name: ResidualGenerator
+        input_ports:
+        - measured_pose
+        - commanded_wheel_speeds
+        - motion_index
+        output_ports:
+        - residuals
+        - body_residuals
+        - flags
+
+    Updated at the pose measurement rate. The integrals restart, and the
+    start pose is re-measured (mean of the first `start_samples` samples),
+    whenever ``motion_index`` changes to a motion (>= 0); while it is -1
+    the residuals are zero. ``residuals`` are those of the thesis (world
+    frame); ``body_residuals`` turn (r1, r2) into the body frame at the start
+    of the motion: along-track and cross-track for a straight motion,
+    whatever the start heading. ``flags`` (3): 0 or the sign (+1 / -1) of a
+    body residual once it has stayed beyond its threshold for
+    `persistence_samples` samples; a flag, once raised, holds until the next
+    motion starts.
+    """
+
+    def __init__(self, model: MecanumModel, period_s: float,
+                 config: ResidualConfig | None = None):
+        super().__init__()
+        if not period_s > 0:
+            raise ValueError(f"period_s must be > 0; got {period_s}")
+        self._config = (config or ResidualConfig()).validate()
+        self._period = period_s
+        self._thresholds = self._config.thresholds
+        functions = _constraint_functions(model)
+        self._programs = [(measured, integrated,
+                           [(functions[step], step[1]) for step in sequence])
+                          for _, measured, integrated, sequence
+                          in residual_program()]
+        self._pose = self.DeclareVectorInputPort("measured_pose", 3)
+        self._speeds = self.DeclareVectorInputPort("commanded_wheel_speeds", 4)
+        self._motion = self.DeclareVectorInputPort("motion_index", 1)
+        # Layout: motion (1), samples since start (1), start-pose sum (3),
+        # integrals (3), previous rates (3), residuals (3), flags (3),
+        # counts over threshold (3), first flag time (3), body residuals (3).
+        self._state = self.DeclareDiscreteState(np.concatenate(
+            [[-1.0], np.zeros(25)]))
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
+        self.DeclareVectorOutputPort(
+            "residuals", 3, lambda c, o: o.SetFromVector(
+                c.get_discrete_state(self._state).value()[11:14]),
+            prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort(
+            "body_residuals", 3, lambda c, o: o.SetFromVector(
+                c.get_discrete_state(self._state).value()[23:26]),
+            prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort(
+            "flags", 3, lambda c, o: o.SetFromVector(
+                c.get_discrete_state(self._state).value()[14:17]),
+            prerequisites_of_calc={self.xd_ticket()})
+
+    def rates(self, theta, wheel_speeds) -> np.ndarray:
+        """x_dot, y_dot, theta_dot by the structural computation sequences."""
+        values = {"theta": theta}
+        for i in range(4):
+            values[f"phi_dot_{i + 1}"] = wheel_speeds[i]
+        out = np.empty(3)
+        for k, (_, integrated, steps) in enumerate(self._programs):
+            for function, variable in steps:
+                values[variable] = function(values)
+            out[k] = values[integrated]
+        return out
+
+    def _update(self, context, discrete_state):
+        s = context.get_discrete_state(self._state).value().copy()
+        motion = int(self._motion.Eval(context)[0])
+        pose = self._pose.Eval(context)
+        if motion != int(s[0]):
+            s[:] = 0.0
+            s[0] = motion
+            s[20:23] = math.nan
+        if motion < 0:
+            discrete_state.get_mutable_vector(self._state).SetFromVector(s)
+            return
+        n = int(s[1])
+        rates = self.rates(pose[2], self._speeds.Eval(context))
+        if n > 0:
+            s[5:8] += 0.5 * self._period * (s[8:11] + rates)
+        s[8:11] = rates
+        start = self._config.start_samples
+        if n < start:
+            # The start pose: the mean of the first samples, each moved back
+            # by the nominal motion integrated so far (headings taken
+            # relative to the first one, so that +-pi does not split them).
+            sample = pose - s[5:8]
+            if n > 0:
+                first = s[4] / n
+                sample[2] = first + math.remainder(sample[2] - first,
+                                                   2 * math.pi)
+            s[2:5] += sample
+        s[1] = n + 1
+        origin = s[2:5] / min(n + 1, start)
+        r = pose - origin - s[5:8]
+        r[2] = math.remainder(r[2], 2 * math.pi)
+        s[11:14] = r
+        c, si = math.cos(origin[2]), math.sin(origin[2])
+        body = np.array([c * r[0] + si * r[1], -si * r[0] + c * r[1], r[2]])
+        s[23:26] = body
+        t = context.get_time()
+        for i in range(3):
+            if abs(body[i]) > self._thresholds[i]:
+                s[17 + i] += 1
+            else:
+                s[17 + i] = 0
+            if s[14 + i] == 0 and s[17 + i] >= self._config.persistence_samples:
+                s[14 + i] = math.copysign(1.0, body[i])
+                s[20 + i] = t
+        discrete_state.get_mutable_vector(self._state).SetFromVector(s)
+
+    def first_flag_times(self, context) -> np.ndarray:
+        """Time at which each flag rose in the current motion (nan: not)."""
+        return context.get_discrete_state(self._state).value()[20:23].copy()
