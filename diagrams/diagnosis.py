@@ -13,6 +13,7 @@ from diagrams.simulation import IntegrationConfig, make_simulator
 from systems import fault_isolation as fi
 from systems.diagnostic_motion import DiagnosticMotionController, MotionConfig
 from systems.faults import WheelActuators, WheelFaultInjector
+from systems.hypothesis_bank import HYPOTHESES, BankConfig, HypothesisBank
 from systems.parameters import YoubotParameters
 from systems.residuals import (
     NoisyPoseSensor,
@@ -31,6 +32,7 @@ class DiagnosisConfig:
                                              cruise_s=0.6, rest_s=0.5))
     noise: PoseNoiseConfig = dataclasses.field(default_factory=PoseNoiseConfig)
     residuals: ResidualConfig = dataclasses.field(default_factory=ResidualConfig)
+    bank: BankConfig = dataclasses.field(default_factory=BankConfig)
     integration: IntegrationConfig = dataclasses.field(
         default_factory=IntegrationConfig)
     actuator_time_constant_s: float = 0.005
@@ -83,6 +85,14 @@ def build_diagnosis_diagram(config: DiagnosisConfig, directions, faulty_wheels):
                     residuals.GetInputPort("commanded_wheel_speeds"))
     builder.Connect(motion.GetOutputPort("motion_index"),
                     residuals.GetInputPort("motion_index"))
+    bank_config = dataclasses.replace(
+        config.bank, position_sigma_m=max(config.noise.position_sigma_m, 1e-4),
+        heading_sigma_rad=max(config.noise.heading_sigma_rad, 1e-4))
+    bank = builder.AddNamedSystem("hypothesis_bank", HypothesisBank(
+        plant.model, sensor.period_s, bank_config))
+    builder.Connect(sensor.get_output_port(), bank.GetInputPort("measured_pose"))
+    builder.Connect(motion.GetOutputPort("wheel_torques"),
+                    bank.GetInputPort("commanded_torques"))
     period = sensor.period_s
     loggers = {
         "pose": LogVectorOutput(plant.GetOutputPort("pose"), builder, period),
@@ -96,48 +106,102 @@ def build_diagnosis_diagram(config: DiagnosisConfig, directions, faulty_wheels):
                                  period),
         "motion_index": LogVectorOutput(motion.GetOutputPort("motion_index"),
                                         builder, period),
+        "log_likelihoods": LogVectorOutput(
+            bank.GetOutputPort("log_likelihoods"), builder, period),
     }
-    return builder.Build(), plant, residuals, loggers
+    return builder.Build(), plant, residuals, bank, loggers
 
 
 def run_diagnosis(faulty_wheels, first_direction: str,
                   config: DiagnosisConfig | None = None,
-                  start_pose=(0.0, 0.0, 0.0)) -> DiagnosisRun:
+                  start_pose=(0.0, 0.0, 0.0),
+                  strategy: str = "tables") -> DiagnosisRun:
     """One diagnosis: motion 1 in `first_direction`, then the orthogonal
-    motion 2 only if the thesis's tables leave two candidates."""
+    motion 2 only if the isolator asks for it.
+
+    `strategy` "tables": the thesis's Table 3-3 on the residual flags at the
+    end of each motion's ramp-cruise-ramp. "bank": the hypothesis bank's
+    leader, once it leads every other hypothesis by the decision margin."""
+    if strategy not in ("tables", "bank"):
+        raise ValueError(f"strategy must be 'tables' or 'bank'; got "
+                         f"{strategy!r}")
     config = config or DiagnosisConfig()
     directions = (first_direction, fi.second_motion(first_direction))
-    diagram, plant, residuals, loggers = build_diagnosis_diagram(
+    diagram, plant, residuals, bank, loggers = build_diagnosis_diagram(
         config, directions, faulty_wheels)
     simulator = make_simulator(diagram, config.integration)
     context = simulator.get_mutable_context()
     plant.SetPose(plant.GetMyMutableContextFromRoot(context), start_pose)
     residual_context = residuals.GetMyContextFromRoot(context)
+    bank_context = bank.GetMyContextFromRoot(context)
     motion = config.motion
-    decide_at = 2 * motion.ramp_s + motion.cruise_s
+    decide_at = (2 * motion.ramp_s + motion.cruise_s, 
+                 motion.duration_s + 2 * motion.ramp_s + motion.cruise_s)
     true_set = frozenset(int(w) for w in faulty_wheels)
+    margin = config.bank.decision_margin
 
-    simulator.AdvanceTo(decide_at)
-    flags1 = residuals.GetOutputPort("flags").Eval(residual_context).copy()
-    first_flag = residuals.first_flag_times(residual_context)
-    detection = (float(np.nanmin(first_flag))
-                 if np.any(np.isfinite(first_flag)) else None)
-    candidates = fi.table_candidates(first_direction, flags1)
-    flags = [flags1.tolist()]
-    used, isolation = 1, decide_at
-    if len(candidates) > 1:
-        simulator.AdvanceTo(motion.duration_s + decide_at)
-        flags2 = residuals.GetOutputPort("flags").Eval(residual_context).copy()
-        candidates = fi.resolve(candidates, directions[1], flags2)
-        flags.append(flags2.tolist())
-        used, isolation = 2, motion.duration_s + decide_at
-    if not candidates:
-        isolation = None if not true_set else isolation
+    def bank_decision():
+        best, lead = bank.leader(bank_context)
+        return (tuple(frozenset(best) for _ in [0]) if lead > margin
+                else None)
+
+    flags, candidates, used, isolation = [], None, 0, None
+    for k in range(2):
+        used = k + 1
+        if strategy == "tables":
+            simulator.AdvanceTo(decide_at[k])
+            f = residuals.GetOutputPort("flags").Eval(residual_context).copy()
+            flags.append(f.tolist())
+            if k == 0:
+                candidates = fi.table_candidates(directions[0], f)
+            else:
+                candidates = fi.resolve(candidates, directions[1], f)
+            if len(candidates) <= 1:
+                break
+        else:
+            # decide as soon as the bank does, within this motion
+            start = simulator.get_context().get_time()
+            step = 1.0 / config.noise.rate_hz
+            t = start
+            while t < decide_at[k] - 1e-9:
+                t = min(t + step, decide_at[k])
+                simulator.AdvanceTo(t)
+                decision = bank_decision()
+                if decision is not None:
+                    break
+            flags.append(residuals.GetOutputPort("flags").Eval(
+                residual_context).tolist())
+            if decision is not None:
+                candidates = () if not decision[0] else decision
+                isolation = t
+                break
+            ambiguous = bank.GetOutputPort("ambiguity").Eval(bank_context)
+            candidates = tuple(frozenset(h) for h, a in zip(HYPOTHESES,
+                                                          ambiguous) if a)
+    if strategy == "tables":
+        isolation = decide_at[used - 1] if candidates else None
+    elif len(candidates) == 1 and isolation is None:
+        isolation = decide_at[used - 1]   # single member of the ambiguity set
+    elif len(candidates) != 1:
+        isolation = None
     signals, t = {}, None
     for name, logger in loggers.items():
         log = logger.FindLog(context)
         t = log.sample_times() if t is None else t
         signals[name] = log.data().T.copy()
+    detection = _detection_time(strategy, signals, t, residuals,
+                                residual_context, margin)
     return DiagnosisRun(true_set, directions[:used], tuple(candidates), used,
-                        detection, isolation if candidates else None, t,
-                        signals, flags)
+                        detection, isolation, t, signals, flags)
+
+
+def _detection_time(strategy, signals, t, residuals, residual_context,
+                    margin):
+    """First time a residual flag rose (tables) or the no-fault hypothesis
+    fell behind the leader by the decision margin (bank)."""
+    if strategy == "tables":
+        first = np.flatnonzero(np.any(signals["flags"] != 0, axis=1))
+    else:
+        L = signals["log_likelihoods"]
+        first = np.flatnonzero(L.max(axis=1) - L[:, 0] > margin)
+    return float(t[first[0]]) if first.size else None

@@ -1,0 +1,253 @@
+"""Model-based fault isolation by a bank of hypotheses.
+
+For each of the 11 hypotheses (no fault, four single faults, six pairs) an
+extended Kalman filter runs the reduced roll-mode model of
+`systems.mecanum_model` (M_m v_dot = A_m tau_h - B_m(v), with the faulty
+wheels' commanded torques set to zero) on the measured poses. The filters'
+innovation log-likelihoods, summed with a forgetting factor (a sliding
+window), say which hypothesis explains the motion: this works during any
+motion, diagnostic or Navigation-Function driven. Where two hypotheses
+explain the motion equally well (the motion so far does not excite their
+difference), the bank says "ambiguous" and names the set.
+"""
+
+import dataclasses
+import itertools
+import math
+
+import numpy as np
+from pydrake.systems.framework import LeafSystem
+
+from systems.mecanum_model import MecanumModel
+
+#: The hypotheses: tuples of faulty wheel numbers (1-based).
+HYPOTHESES = ((),) + tuple((w,) for w in range(1, 5)) + tuple(
+    itertools.combinations(range(1, 5), 2))
+
+
+@dataclasses.dataclass
+class BankConfig:
+    """Tuning of the hypothesis bank."""
+    #: Process noise on the body accelerations [m/s^2, m/s^2, rad/s^2]
+    #: (model mismatch: actuator lag, unmodelled slip).
+    acceleration_sigma: float = 0.005
+    yaw_acceleration_sigma: float = 0.02
+    #: Forgetting factor per sample of the summed log-likelihoods.
+    forgetting: float = 0.995
+    #: Log-likelihood margin over every other hypothesis for a decision.
+    decision_margin: float = 12.0
+    #: Margin within which hypotheses are reported as ambiguous.
+    ambiguity_margin: float = 4.0
+    #: Measurement noise assumed by the filters [m, rad].
+    position_sigma_m: float = 0.002
+    heading_sigma_rad: float = math.radians(0.3)
+
+    def validate(self) -> "BankConfig":
+        for field in ("acceleration_sigma", "yaw_acceleration_sigma",
+                      "decision_margin", "ambiguity_margin",
+                      "position_sigma_m", "heading_sigma_rad"):
+            value = getattr(self, field)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"bank.{field} = {value!r} is invalid: "
+                                 "must be > 0")
+        if not 0 < self.forgetting <= 1:
+            raise ValueError(f"bank.forgetting = {self.forgetting!r} is "
+                             "invalid: must be in (0, 1]")
+        return self
+
+
+class _Filter:
+    """EKF of one hypothesis on the state (x, y, theta, ux, uy, w)."""
+
+    def __init__(self, bank, healthy):
+        self.bank = bank
+        self.healthy = healthy
+
+    def predict(self, s, P, tau, dt):
+        bank = self.bank
+        model = bank.model
+        tau_h = tau * self.healthy
+        force = model.A_m @ tau_h
+
+        def f(state):
+            th = state[2]
+            c, si = math.cos(th), math.sin(th)
+            v = state[3:]
+            out = np.empty(6)
+            out[0] = c * v[0] - si * v[1]
+            out[1] = si * v[0] + c * v[1]
+            out[2] = v[2]
+            out[3:] = bank.M_inv @ (force - bank.reduced_bias(v))
+            return out
+
+        k1 = f(s)
+        k2 = f(s + 0.5 * dt * k1)
+        s_new = s + dt * k2
+        th, (ux, uy, w) = s[2], s[3:]
+        c, si = math.cos(th), math.sin(th)
+        A = np.zeros((6, 6))
+        A[0, 2], A[0, 3], A[0, 4] = -si * ux - c * uy, c, -si
+        A[1, 2], A[1, 3], A[1, 4] = c * ux - si * uy, si, c
+        A[2, 5] = 1.0
+        A[3:, 3:] = -bank.M_inv @ bank.bias_jacobian(s[3:])
+        F = np.eye(6) + dt * A
+        return s_new, F @ P @ F.T + bank.Q * dt
+
+
+class HypothesisBank(LeafSystem):
+    """Fault isolation by a bank of 11 hypothesis filters.
+
+    .. pydrake_system::
+
+        name: HypothesisBank
+        input_ports:
+        - measured_pose
+        - commanded_torques
+        - reset
+        output_ports:
+        - fault_state
+        - log_likelihoods
+        - ambiguity
+        - decided
+
+    - ``commanded_torques`` (4): what the controller asks of the wheels
+      (before any fault).
+    - ``reset`` (1, optional): a change of value restarts the filters from
+      the current measurement at rest (e.g. the diagnostic motion index).
+    - ``fault_state`` (4): the isolated fault set (1 per faulty wheel), once
+      a hypothesis has led every other by `decision_margin`; latched
+      (faults are permanent, thesis assumption 3).
+    - ``log_likelihoods`` (11): the windowed log-likelihoods, in the order
+      of `HYPOTHESES`.
+    - ``ambiguity`` (11): 1 for each hypothesis within `ambiguity_margin`
+      of the best.
+    - ``decided`` (1): 1 once a fault set (or, with `decide_healthy`, "no
+      fault") has been isolated.
+    """
+
+    def __init__(self, model: MecanumModel, period_s: float,
+                 config: BankConfig | None = None):
+        super().__init__()
+        self._config = (config or BankConfig()).validate()
+        c = self._config
+        self.model = model
+        self.M_inv = np.linalg.inv(model.M_m)
+        self._period = period_s
+        self._damping = model.A_m @ np.diag(
+            np.full(4, model.params.wheel_damping_Nms)) @ model.A_m.T
+        self.Q = np.diag([1e-10, 1e-10, 1e-10, c.acceleration_sigma ** 2,
+                          c.acceleration_sigma ** 2,
+                          c.yaw_acceleration_sigma ** 2])
+        self.R = np.diag([c.position_sigma_m ** 2, c.position_sigma_m ** 2,
+                          c.heading_sigma_rad ** 2])
+        self._filters = [_Filter(self, np.array(
+            [0.0 if (i + 1) in h else 1.0 for i in range(4)]))
+            for h in HYPOTHESES]
+        n = len(HYPOTHESES)
+        self._n = n
+        self._pose = self.DeclareVectorInputPort("measured_pose", 3)
+        self._tau = self.DeclareVectorInputPort("commanded_torques", 4)
+        self._reset = self.DeclareVectorInputPort("reset", 1)
+        # Layout: per hypothesis state (6) and covariance (36), then the
+        # log-likelihoods (n), the decision (4), decided flag, reset value,
+        # initialized flag, previous torque (4).
+        self._size = n * 42
+        self._state = self.DeclareDiscreteState(self._size + n + 11)
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
+        ticket = {self.xd_ticket()}
+        L = slice(self._size, self._size + n)
+        D = slice(self._size + n, self._size + n + 4)
+        self._L, self._D = L, D
+        self._DECIDED = self._size + n + 4
+        self._RESET = self._size + n + 5
+        self._INIT = self._size + n + 6
+        self._TAU = slice(self._size + n + 7, self._size + n + 11)
+        self.DeclareVectorOutputPort(
+            "fault_state", 4, lambda ctx, o: o.SetFromVector(
+                self._xd(ctx)[D]), prerequisites_of_calc=ticket)
+        self.DeclareVectorOutputPort(
+            "log_likelihoods", n, lambda ctx, o: o.SetFromVector(
+                self._xd(ctx)[L]), prerequisites_of_calc=ticket)
+        self.DeclareVectorOutputPort("ambiguity", n, self._calc_ambiguity,
+                                     prerequisites_of_calc=ticket)
+        self.DeclareVectorOutputPort(
+            "decided", 1, lambda ctx, o: o.SetFromVector(
+                [self._xd(ctx)[self._DECIDED]]), prerequisites_of_calc=ticket)
+
+    def _xd(self, context):
+        return context.get_discrete_state(self._state).value()
+
+    def reduced_bias(self, v):
+        m = self.model.params.total_mass_kg
+        return (np.array([-m * v[2] * v[1], m * v[2] * v[0], 0.0])
+                + self._damping @ v)
+
+    def bias_jacobian(self, v):
+        m = self.model.params.total_mass_kg
+        J = self._damping.copy()
+        J[0, 1] -= m * v[2]
+        J[0, 2] -= m * v[1]
+        J[1, 0] += m * v[2]
+        J[1, 2] += m * v[0]
+        return J
+
+    def _calc_ambiguity(self, context, output):
+        L = self._xd(context)[self._L]
+        output.SetFromVector((L >= L.max() - self._config.ambiguity_margin)
+                             .astype(float))
+
+    def _restart(self, s, pose):
+        P0 = np.diag([4e-6, 4e-6, 3e-5, 1e-6, 1e-6, 1e-6]).ravel()
+        for k in range(self._n):
+            base = 42 * k
+            s[base:base + 6] = np.concatenate([pose, np.zeros(3)])
+            s[base + 6:base + 42] = P0
+        s[self._L] = 0.0
+
+    def _update(self, context, discrete_state):
+        s = self._xd(context).copy()
+        pose = self._pose.Eval(context)
+        reset = float(self._reset.Eval(context)[0]) if self._reset.HasValue(
+            context) else 0.0
+        if s[self._INIT] == 0 or reset != s[self._RESET]:
+            self._restart(s, pose)
+            s[self._INIT], s[self._RESET] = 1.0, reset
+            s[self._TAU] = self._tau.Eval(context)
+            discrete_state.get_mutable_vector(self._state).SetFromVector(s)
+            return
+        tau = s[self._TAU].copy()       # held since the previous sample
+        c = self._config
+        L = s[self._L]
+        H = np.hstack([np.eye(3), np.zeros((3, 3))])
+        for k, flt in enumerate(self._filters):
+            base = 42 * k
+            x = s[base:base + 6]
+            P = s[base + 6:base + 42].reshape(6, 6)
+            x, P = flt.predict(x, P, tau, self._period)
+            nu = pose - x[:3]
+            nu[2] = math.remainder(nu[2], 2 * math.pi)
+            S = P[:3, :3] + self.R
+            S_inv = np.linalg.inv(S)
+            K = P[:, :3] @ S_inv
+            x = x + K @ nu
+            P = (np.eye(6) - K @ H) @ P
+            L[k] = c.forgetting * L[k] - 0.5 * (
+                nu @ S_inv @ nu + math.log(np.linalg.det(S)))
+            s[base:base + 6] = x
+            s[base + 6:base + 42] = 0.5 * (P + P.T).ravel()
+        L -= L.max()     # keep them bounded; only differences matter
+        s[self._L] = L
+        s[self._TAU] = self._tau.Eval(context)
+        order = np.argsort(L)[::-1]
+        if s[self._DECIDED] == 0 and L[order[0]] - L[order[1]] > c.decision_margin:
+            best = HYPOTHESES[order[0]]
+            if best:
+                s[self._D] = [1.0 if (i + 1) in best else 0.0 for i in range(4)]
+                s[self._DECIDED] = 1.0
+        discrete_state.get_mutable_vector(self._state).SetFromVector(s)
+
+    def leader(self, context):
+        """(best hypothesis, its lead over the second best)."""
+        L = self._xd(context)[self._L]
+        order = np.argsort(L)[::-1]
+        return HYPOTHESES[order[0]], float(L[order[0]] - L[order[1]])
