@@ -43,6 +43,39 @@ def _cmd_simulate(args) -> int:
     return 0
 
 
+def _cmd_diagnose(args) -> int:
+    import dataclasses
+    import math
+
+    from tqdm import tqdm
+
+    from diagrams.diagnose_report import write_diagnosis_report
+    from diagrams.diagnosis import DiagnosisConfig, false_alarm_run, run_matrix
+    from diagrams.output import output_directory
+    from systems.residuals import PoseNoiseConfig
+
+    sigma_xy, sigma_deg, rate = args.noise
+    config = DiagnosisConfig(noise=PoseNoiseConfig(
+        rate_hz=rate, position_sigma_m=sigma_xy,
+        heading_sigma_rad=math.radians(sigma_deg), seed=args.seed).validate())
+    strategies = ("tables", "bank") if args.strategy == "both" else (
+        args.strategy,)
+    total = 44 * len(strategies) + args.false_alarm_runs
+    with tqdm(total=total, desc="diagnose", unit="run",
+              disable=args.quiet) as bar:
+        runs = {s: run_matrix(s, config, args.seed, progress=bar)
+                for s in strategies}
+        false_alarms = []
+        for k in range(args.false_alarm_runs):
+            false_alarms.append(false_alarm_run(
+                config, 10.0, seed=args.seed + 1000 + k))
+            bar.update(1)
+    with output_directory(args.out) as tmp:
+        summary = write_diagnosis_report(runs, false_alarms, config, tmp)
+    print(json.dumps({"out": args.out, **summary}, indent=2))
+    return 0
+
+
 def _cmd_bench(args) -> int:
     from diagrams.bench import main
     return main(args)
@@ -77,6 +110,24 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--quiet", action="store_true",
                           help="no progress bar")
     simulate.set_defaults(func=_cmd_simulate)
+
+    diagnose = sub.add_parser(
+        "diagnose", help="run every fault case from every first direction; "
+                         "write diagnosis.json, tables.md and residual plots")
+    diagnose.add_argument("--out", required=True, help="output folder")
+    diagnose.add_argument("--strategy", choices=("tables", "bank", "both"),
+                          default="both")
+    diagnose.add_argument("--noise", type=float, nargs=3,
+                          metavar=("SIGMA_M", "SIGMA_DEG", "RATE_HZ"),
+                          default=(0.002, 0.3, 30.0),
+                          help="pose noise: position sigma [m], heading sigma "
+                               "[deg], rate [Hz] (default 0.002 0.3 30)")
+    diagnose.add_argument("--seed", type=int, default=0)
+    diagnose.add_argument("--false-alarm-runs", type=int, default=0,
+                          help="also run N fault-free 10 s runs of "
+                               "back-to-back motions")
+    diagnose.add_argument("--quiet", action="store_true")
+    diagnose.set_defaults(func=_cmd_diagnose)
 
     bench = sub.add_parser("bench", help="print speed figures as JSON")
     bench.add_argument("--duration", type=float, default=20.0)

@@ -28,7 +28,7 @@ from systems.slip_plant import MecanumSlipPlant
 class DiagnosisConfig:
     robot: YoubotParameters = dataclasses.field(default_factory=YoubotParameters)
     motion: MotionConfig = dataclasses.field(
-        default_factory=lambda: MotionConfig(speed_mps=0.2, ramp_s=0.3,
+        default_factory=lambda: MotionConfig(speed_mps=0.2, ramp_s=0.25,
                                              cruise_s=0.6, rest_s=0.5))
     noise: PoseNoiseConfig = dataclasses.field(default_factory=PoseNoiseConfig)
     residuals: ResidualConfig = dataclasses.field(default_factory=ResidualConfig)
@@ -104,6 +104,8 @@ def build_diagnosis_diagram(config: DiagnosisConfig, directions, faulty_wheels):
             residuals.GetOutputPort("body_residuals"), builder, period),
         "flags": LogVectorOutput(residuals.GetOutputPort("flags"), builder,
                                  period),
+        "detected": LogVectorOutput(residuals.GetOutputPort("detected"),
+                                    builder, period),
         "motion_index": LogVectorOutput(motion.GetOutputPort("motion_index"),
                                         builder, period),
         "log_likelihoods": LogVectorOutput(
@@ -197,11 +199,60 @@ def run_diagnosis(faulty_wheels, first_direction: str,
 
 def _detection_time(strategy, signals, t, residuals, residual_context,
                     margin):
-    """First time a residual flag rose (tables) or the no-fault hypothesis
-    fell behind the leader by the decision margin (bank)."""
+    """First time the residual generator detected a fault (tables) or the
+    no-fault hypothesis fell behind the leader by the decision margin
+    (bank)."""
     if strategy == "tables":
-        first = np.flatnonzero(np.any(signals["flags"] != 0, axis=1))
+        first = np.flatnonzero(signals["detected"][:, 0] != 0)
     else:
         L = signals["log_likelihoods"]
         first = np.flatnonzero(L.max(axis=1) - L[:, 0] > margin)
     return float(t[first[0]]) if first.size else None
+
+
+def false_alarm_run(config: DiagnosisConfig, duration_s: float = 10.0,
+                    seed: int = 0) -> dict:
+    """A fault-free run of back-to-back diagnostic motions (all four
+    directions in turn) with noisy poses: does anything raise an alarm?"""
+    config = dataclasses.replace(
+        config, noise=dataclasses.replace(config.noise, seed=seed))
+    n = math.ceil(duration_s / config.motion.duration_s)
+    directions = [("1a", "2a", "1b", "2b")[k % 4] for k in range(n)]
+    diagram, plant, residuals, bank, loggers = build_diagnosis_diagram(
+        config, directions, ())
+    simulator = make_simulator(diagram, config.integration)
+    simulator.AdvanceTo(duration_s)
+    context = simulator.get_context()
+    flags = loggers["detected"].FindLog(context).data()
+    L = loggers["log_likelihoods"].FindLog(context).data()
+    fault_state = bank.GetOutputPort("fault_state").Eval(
+        bank.GetMyContextFromRoot(context))
+    return {
+        "seed": seed,
+        "table_alarm": bool(np.any(flags != 0)),
+        "bank_alarm": bool(np.any(L.max(axis=0) - L[0]
+                                  > config.bank.decision_margin)
+                           or np.any(fault_state != 0)),
+        "max_abs_body_residuals": np.abs(loggers["body_residuals"].FindLog(
+            context).data()).max(axis=1).tolist(),
+    }
+
+
+def run_matrix(strategy: str, config: DiagnosisConfig | None = None,
+               seed: int = 0, directions=("1a", "1b", "2a", "2b"),
+               progress=None):
+    """Every fault set (and the fault-free case) from every first
+    direction; the pose noise seed differs per run."""
+    config = config or DiagnosisConfig()
+    runs = []
+    k = 0
+    for direction in directions:
+        for faulty in HYPOTHESES:
+            cfg = dataclasses.replace(config, noise=dataclasses.replace(
+                config.noise, seed=seed + k))
+            runs.append(run_diagnosis(faulty, direction, cfg,
+                                      strategy=strategy))
+            k += 1
+            if progress is not None:
+                progress.update(1)
+    return runs

@@ -94,6 +94,9 @@ class ResidualConfig:
     persistence_samples: int = 3
     #: Samples averaged for the pose at the start of a motion.
     start_samples: int = 6
+    #: Detection (any residual) uses this fraction of the thresholds; the
+    #: flags that isolation reads use the full thresholds.
+    detection_fraction: float = 0.67
 
     def validate(self) -> "ResidualConfig":
         for field in ("position_threshold_m", "heading_threshold_rad"):
@@ -101,6 +104,8 @@ class ResidualConfig:
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"residuals.{field} = {value!r} is invalid: "
                                  "must be > 0")
+        if not 0 < self.detection_fraction <= 1:
+            raise ValueError("residuals.detection_fraction must be in (0, 1]")
         for field in ("persistence_samples", "start_samples"):
             if getattr(self, field) < 1:
                 raise ValueError(f"residuals.{field} must be >= 1")
@@ -180,7 +185,9 @@ class ResidualGenerator(LeafSystem):
     whatever the start heading. ``flags`` (3): 0 or the sign (+1 / -1) of a
     body residual once it has stayed beyond its threshold for
     `persistence_samples` samples; a flag, once raised, holds until the next
-    motion starts.
+    motion starts. ``detected`` (1): 1 once any body residual has stayed
+    beyond `detection_fraction` of its threshold for `persistence_samples`
+    samples (fault detection; isolation reads the flags).
     """
 
     def __init__(self, model: MecanumModel, period_s: float,
@@ -201,9 +208,10 @@ class ResidualGenerator(LeafSystem):
         self._motion = self.DeclareVectorInputPort("motion_index", 1)
         # Layout: motion (1), samples since start (1), start-pose sum (3),
         # integrals (3), previous rates (3), residuals (3), flags (3),
-        # counts over threshold (3), first flag time (3), body residuals (3).
+        # counts over threshold (3), first flag time (3), body residuals (3),
+        # detected, count over the detection threshold, detection time.
         self._state = self.DeclareDiscreteState(np.concatenate(
-            [[-1.0], np.zeros(25)]))
+            [[-1.0], np.zeros(28)]))
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
         self.DeclareVectorOutputPort(
             "residuals", 3, lambda c, o: o.SetFromVector(
@@ -216,6 +224,10 @@ class ResidualGenerator(LeafSystem):
         self.DeclareVectorOutputPort(
             "flags", 3, lambda c, o: o.SetFromVector(
                 c.get_discrete_state(self._state).value()[14:17]),
+            prerequisites_of_calc={self.xd_ticket()})
+        self.DeclareVectorOutputPort(
+            "detected", 1, lambda c, o: o.SetFromVector(
+                c.get_discrete_state(self._state).value()[26:27]),
             prerequisites_of_calc={self.xd_ticket()})
 
     def rates(self, theta, wheel_speeds) -> np.ndarray:
@@ -238,6 +250,7 @@ class ResidualGenerator(LeafSystem):
             s[:] = 0.0
             s[0] = motion
             s[20:23] = math.nan
+            s[28] = math.nan
         if motion < 0:
             discrete_state.get_mutable_vector(self._state).SetFromVector(s)
             return
@@ -274,7 +287,18 @@ class ResidualGenerator(LeafSystem):
             if s[14 + i] == 0 and s[17 + i] >= self._config.persistence_samples:
                 s[14 + i] = math.copysign(1.0, body[i])
                 s[20 + i] = t
+        if np.any(np.abs(body) > self._config.detection_fraction
+                  * self._thresholds):
+            s[27] += 1
+        else:
+            s[27] = 0
+        if s[26] == 0 and s[27] >= self._config.persistence_samples:
+            s[26], s[28] = 1.0, t
         discrete_state.get_mutable_vector(self._state).SetFromVector(s)
+
+    def detection_time(self, context) -> float:
+        """When `detected` rose in the current motion (nan: not yet)."""
+        return float(context.get_discrete_state(self._state).value()[28])
 
     def first_flag_times(self, context) -> np.ndarray:
         """Time at which each flag rose in the current motion (nan: not)."""
