@@ -40,10 +40,10 @@ def build_closed_loop(scenario: ScenarioConfig, fault_state_source=None
                       ) -> ClosedLoop:
     """Builds the scenario's diagram.
 
-    `fault_state_source(builder, plant, injector)` may add systems and must
-    return the OutputPort that feeds the controller's fault_state (4); by
-    default a FaultOracle reports the injected faults after
-    scenario.faults.oracle_delay_s.
+    `fault_state_source(builder, plant, controller)` may add systems and
+    must return the OutputPort that feeds the controller's fault_state (4)
+    (see `hypothesis_bank_source`); by default a FaultOracle reports the
+    injected faults after scenario.faults.oracle_delay_s.
     """
     scenario.validate()
     params = scenario.robot
@@ -75,7 +75,7 @@ def build_closed_loop(scenario: ScenarioConfig, fault_state_source=None
         fault_port = oracle.GetOutputPort("fault_state")
         fault_system = oracle
     else:
-        fault_port = fault_state_source(builder, plant, injector)
+        fault_port = fault_state_source(builder, plant, controller)
         fault_system = fault_port.get_system()
     builder.Connect(fault_port, controller.GetInputPort("fault_state"))
 
@@ -89,6 +89,32 @@ def build_closed_loop(scenario: ScenarioConfig, fault_state_source=None
     loggers["fault_state"] = LogVectorOutput(fault_port, builder, period)
     return ClosedLoop(builder.Build(), plant, controller, injector, actuators,
                       fault_system, loggers)
+
+
+def hypothesis_bank_source(noise=None, bank=None):
+    """A fault_state_source: a noisy pose sensor and the hypothesis bank,
+    fed with the controller's commanded torques; the bank's isolated fault
+    set drives the controller's gain schedule."""
+    from systems.hypothesis_bank import BankConfig, HypothesisBank
+    from systems.residuals import NoisyPoseSensor, PoseNoiseConfig
+
+    noise = noise or PoseNoiseConfig()
+
+    def source(builder, plant, controller):
+        sensor = builder.AddNamedSystem("pose_sensor", NoisyPoseSensor(noise))
+        builder.Connect(plant.GetOutputPort("pose"), sensor.get_input_port())
+        config = dataclasses.replace(
+            bank or BankConfig(), position_sigma_m=noise.position_sigma_m,
+            heading_sigma_rad=noise.heading_sigma_rad)
+        isolator = builder.AddNamedSystem("hypothesis_bank", HypothesisBank(
+            plant.model, sensor.period_s, config))
+        builder.Connect(sensor.get_output_port(),
+                        isolator.GetInputPort("measured_pose"))
+        builder.Connect(controller.GetOutputPort("wheel_torques"),
+                        isolator.GetInputPort("commanded_torques"))
+        return isolator.GetOutputPort("fault_state")
+
+    return source
 
 
 @dataclasses.dataclass

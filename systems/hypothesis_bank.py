@@ -150,9 +150,9 @@ class HypothesisBank(LeafSystem):
         self._reset = self.DeclareVectorInputPort("reset", 1)
         # Layout: per hypothesis state (6) and covariance (36), then the
         # log-likelihoods (n), the decision (4), decided flag, reset value,
-        # initialized flag, previous torque (4).
+        # initialized flag, the torques read at the last two updates (8).
         self._size = n * 42
-        self._state = self.DeclareDiscreteState(self._size + n + 11)
+        self._state = self.DeclareDiscreteState(self._size + n + 15)
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
         ticket = {self.xd_ticket()}
         L = slice(self._size, self._size + n)
@@ -161,7 +161,7 @@ class HypothesisBank(LeafSystem):
         self._DECIDED = self._size + n + 4
         self._RESET = self._size + n + 5
         self._INIT = self._size + n + 6
-        self._TAU = slice(self._size + n + 7, self._size + n + 11)
+        self._TAU = slice(self._size + n + 7, self._size + n + 15)
         self.DeclareVectorOutputPort(
             "fault_state", 4, lambda ctx, o: o.SetFromVector(
                 self._xd(ctx)[D]), prerequisites_of_calc=ticket)
@@ -212,10 +212,15 @@ class HypothesisBank(LeafSystem):
         if s[self._INIT] == 0 or reset != s[self._RESET]:
             self._restart(s, pose)
             s[self._INIT], s[self._RESET] = 1.0, reset
-            s[self._TAU] = self._tau.Eval(context)
+            tau_now = self._tau.Eval(context)
+            s[self._TAU] = np.concatenate([tau_now, tau_now])
             discrete_state.get_mutable_vector(self._state).SetFromVector(s)
             return
-        tau = s[self._TAU].copy()       # held since the previous sample
+        # The pose read now was measured one period ago, as was the one
+        # before it: the filters step between those two instants, under the
+        # torque commanded then (the mean of the last two torques read).
+        previous = s[self._TAU].copy()
+        tau = 0.5 * (previous[:4] + previous[4:])
         c = self._config
         L = s[self._L]
         H = np.hstack([np.eye(3), np.zeros((3, 3))])
@@ -237,7 +242,7 @@ class HypothesisBank(LeafSystem):
             s[base + 6:base + 42] = 0.5 * (P + P.T).ravel()
         L -= L.max()     # keep them bounded; only differences matter
         s[self._L] = L
-        s[self._TAU] = self._tau.Eval(context)
+        s[self._TAU] = np.concatenate([self._tau.Eval(context), previous[:4]])
         order = np.argsort(L)[::-1]
         if s[self._DECIDED] == 0 and L[order[0]] - L[order[1]] > c.decision_margin:
             best = HYPOTHESES[order[0]]

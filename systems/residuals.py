@@ -96,7 +96,7 @@ class ResidualConfig:
     start_samples: int = 6
     #: Detection (any residual) uses this fraction of the thresholds; the
     #: flags that isolation reads use the full thresholds.
-    detection_fraction: float = 0.67
+    detection_fraction: float = 0.6
 
     def validate(self) -> "ResidualConfig":
         for field in ("position_threshold_m", "heading_threshold_rad"):
@@ -254,11 +254,10 @@ class ResidualGenerator(LeafSystem):
         if motion < 0:
             discrete_state.get_mutable_vector(self._state).SetFromVector(s)
             return
+        # The measured pose read now was sampled one period ago (the sensor
+        # and this system update together): compare it with the integral
+        # up to then, and only then integrate on to now.
         n = int(s[1])
-        rates = self.rates(pose[2], self._speeds.Eval(context))
-        if n > 0:
-            s[5:8] += 0.5 * self._period * (s[8:11] + rates)
-        s[8:11] = rates
         start = self._config.start_samples
         if n < start:
             # The start pose: the mean of the first samples, each moved back
@@ -270,11 +269,17 @@ class ResidualGenerator(LeafSystem):
                 sample[2] = first + math.remainder(sample[2] - first,
                                                    2 * math.pi)
             s[2:5] += sample
-        s[1] = n + 1
         origin = s[2:5] / min(n + 1, start)
         r = pose - origin - s[5:8]
         r[2] = math.remainder(r[2], 2 * math.pi)
         s[11:14] = r
+        rates = self.rates(pose[2], self._speeds.Eval(context))
+        if n > 0:
+            s[5:8] += 0.5 * self._period * (s[8:11] + rates)
+        else:
+            s[5:8] += self._period * rates
+        s[8:11] = rates
+        s[1] = n + 1
         c, si = math.cos(origin[2]), math.sin(origin[2])
         body = np.array([c * r[0] + si * r[1], -si * r[0] + c * r[1], r[2]])
         s[23:26] = body

@@ -1,0 +1,68 @@
+"""Fault isolation of every fault set from every first direction."""
+
+import json
+
+import numpy as np
+import pytest
+
+from diagrams.cli import main
+from diagrams.closed_loop import hypothesis_bank_source, simulate_scenario
+from diagrams.diagnose_report import summarize
+from diagrams.diagnosis import DiagnosisConfig, false_alarm_run, run_matrix
+from diagrams.scenario import load_scenario
+
+
+@pytest.mark.parametrize("strategy", ["tables", "bank"])
+def test_every_fault_set_is_isolated_from_every_direction(strategy):
+    runs = run_matrix(strategy, DiagnosisConfig(), seed=100)
+    wrong = [(sorted(r.true_set), r.directions, r.isolated) for r in runs
+             if not r.correct]
+    assert not wrong
+    summary = summarize(runs, strategy=strategy)
+    assert summary["accuracy"] == 1.0
+    assert summary["max_motions"] <= 2
+    assert summary["false_alarms"] == 0
+    assert summary["detection_delay_p95_s"] <= 0.5
+    assert summary["isolation_time_p95_s"] <= 3.0
+
+
+def test_a_few_fault_free_runs_raise_no_alarm():
+    for seed in range(3):
+        result = false_alarm_run(DiagnosisConfig(), 10.0, seed=seed)
+        assert not result["table_alarm"] and not result["bank_alarm"], result
+
+
+@pytest.mark.slow
+def test_no_false_alarm_in_100_fault_free_runs():
+    alarms = [false_alarm_run(DiagnosisConfig(), 10.0, seed=500 + k)
+              for k in range(100)]
+    assert not any(a["table_alarm"] or a["bank_alarm"] for a in alarms)
+
+
+@pytest.mark.parametrize("wheel", [1, 2, 3, 4])
+def test_bank_diagnoses_a_fault_during_navigation_and_the_robot_arrives(wheel):
+    # The thesis's scenario 2 with a real diagnosis instead of the oracle.
+    scenario = load_scenario("scenario2")
+    scenario.faults.wheels = [wheel]
+    run = simulate_scenario(scenario, fault_state_source=hypothesis_bank_source())
+    fault_state = run["fault_state"]
+    expected = np.eye(4)[wheel - 1]
+    np.testing.assert_array_equal(fault_state[-1], expected)
+    first = np.flatnonzero(fault_state.any(axis=1))[0]
+    assert run.time[first] >= scenario.faults.time_s  # no early, wrong call
+    np.testing.assert_array_equal(fault_state[first], expected)
+    from diagrams.closed_loop import summarize_scenario
+    summary = summarize_scenario(run)
+    assert summary["reached_goal"] and not summary["collided"]
+
+
+def test_diagnose_command_writes_its_report(tmp_path, capsys):
+    out = tmp_path / "diag"
+    assert main(["diagnose", "--out", str(out), "--strategy", "tables",
+                 "--quiet", "--false-alarm-runs", "1"]) == 0
+    report = json.loads((out / "diagnosis.json").read_text())
+    assert report["tables"]["summary"]["accuracy"] == 1.0
+    assert len(report["tables"]["runs"]) == 44
+    tables = (out / "tables.md").read_text()
+    assert "Table 3-2" in tables and "Table 3-3" in tables
+    assert (out / "fig3-8_wheel3_1a.png").exists()
