@@ -61,7 +61,14 @@ class DiagnosisRun:
         return len(self.isolated) == 1 and self.isolated[0] == self.true_set
 
 
-def build_diagnosis_diagram(config: DiagnosisConfig, directions, faulty_wheels):
+def build_diagnosis_diagram(config: DiagnosisConfig, directions, faulty_wheels,
+                            strategy: str | None = None):
+    """Motion controller -> fault injector -> actuators -> plant -> noisy
+    pose -> residual generator and hypothesis bank.
+
+    With `strategy` ("tables" or "bank") the diagram also holds that fault
+    isolator, and its ``request_motion`` decides whether the second motion
+    runs (the supervisor); without, the motions run back to back."""
     builder = DiagramBuilder()
     plant = builder.AddNamedSystem("plant", MecanumSlipPlant(config.robot))
     motion = builder.AddNamedSystem("diagnostic_motion",
@@ -85,120 +92,105 @@ def build_diagnosis_diagram(config: DiagnosisConfig, directions, faulty_wheels):
                     residuals.GetInputPort("commanded_wheel_speeds"))
     builder.Connect(motion.GetOutputPort("motion_index"),
                     residuals.GetInputPort("motion_index"))
+    decision_time = 2 * config.motion.ramp_s + config.motion.cruise_s
     bank_config = dataclasses.replace(
         config.bank, position_sigma_m=max(config.noise.position_sigma_m, 1e-4),
-        heading_sigma_rad=max(config.noise.heading_sigma_rad, 1e-4))
+        heading_sigma_rad=max(config.noise.heading_sigma_rad, 1e-4),
+        motion_decision_s=decision_time)
     bank = builder.AddNamedSystem("hypothesis_bank", HypothesisBank(
         plant.model, sensor.period_s, bank_config))
     builder.Connect(sensor.get_output_port(), bank.GetInputPort("measured_pose"))
     builder.Connect(motion.GetOutputPort("wheel_torques"),
                     bank.GetInputPort("commanded_torques"))
+    builder.Connect(motion.GetOutputPort("motion_index"),
+                    bank.GetInputPort("motion_index"))
+    isolator = None
+    if strategy == "tables":
+        isolator = builder.AddNamedSystem("table_isolator", fi.TableIsolator(
+            directions[:2], decision_time, sensor.period_s))
+        builder.Connect(residuals.GetOutputPort("flags"),
+                        isolator.GetInputPort("flags"))
+        builder.Connect(motion.GetOutputPort("motion_index"),
+                        isolator.GetInputPort("motion_index"))
+    elif strategy == "bank":
+        isolator = bank
+    elif strategy is not None:
+        raise ValueError(f"strategy must be 'tables' or 'bank'; got "
+                         f"{strategy!r}")
+    if isolator is not None:
+        builder.Connect(isolator.GetOutputPort("request_motion"),
+                        motion.GetInputPort("motion_request"))
     period = sensor.period_s
-    loggers = {
-        "pose": LogVectorOutput(plant.GetOutputPort("pose"), builder, period),
-        "measured_pose": LogVectorOutput(sensor.get_output_port(), builder,
-                                         period),
-        "residuals": LogVectorOutput(residuals.GetOutputPort("residuals"),
-                                     builder, period),
-        "body_residuals": LogVectorOutput(
-            residuals.GetOutputPort("body_residuals"), builder, period),
-        "flags": LogVectorOutput(residuals.GetOutputPort("flags"), builder,
-                                 period),
-        "detected": LogVectorOutput(residuals.GetOutputPort("detected"),
-                                    builder, period),
-        "motion_index": LogVectorOutput(motion.GetOutputPort("motion_index"),
-                                        builder, period),
-        "log_likelihoods": LogVectorOutput(
-            bank.GetOutputPort("log_likelihoods"), builder, period),
+    ports = {
+        "pose": plant.GetOutputPort("pose"),
+        "measured_pose": sensor.get_output_port(),
+        "residuals": residuals.GetOutputPort("residuals"),
+        "body_residuals": residuals.GetOutputPort("body_residuals"),
+        "flags": residuals.GetOutputPort("flags"),
+        "detected": residuals.GetOutputPort("detected"),
+        "motion_index": motion.GetOutputPort("motion_index"),
+        "log_likelihoods": bank.GetOutputPort("log_likelihoods"),
     }
-    return builder.Build(), plant, residuals, bank, loggers
+    if isolator is not None:
+        ports["fault_state"] = isolator.GetOutputPort("fault_state")
+        ports["ambiguity"] = isolator.GetOutputPort("ambiguity")
+    loggers = {name: LogVectorOutput(port, builder, period)
+               for name, port in ports.items()}
+    return builder.Build(), plant, residuals, bank, isolator, loggers
 
 
 def run_diagnosis(faulty_wheels, first_direction: str,
                   config: DiagnosisConfig | None = None,
                   start_pose=(0.0, 0.0, 0.0),
                   strategy: str = "tables") -> DiagnosisRun:
-    """One diagnosis: motion 1 in `first_direction`, then the orthogonal
-    motion 2 only if the isolator asks for it.
+    """One diagnosis: motion 1 in `first_direction`; the isolator asks for
+    the orthogonal motion 2 only when motion 1 leaves candidates open.
 
     `strategy` "tables": the thesis's Table 3-3 on the residual flags at the
-    end of each motion's ramp-cruise-ramp. "bank": the hypothesis bank's
-    leader, once it leads every other hypothesis by the decision margin."""
-    if strategy not in ("tables", "bank"):
-        raise ValueError(f"strategy must be 'tables' or 'bank'; got "
-                         f"{strategy!r}")
+    end of each motion's ramp-cruise-ramp (`TableIsolator`). "bank": the
+    hypothesis bank, once a hypothesis leads every other by its margin."""
     config = config or DiagnosisConfig()
     directions = (first_direction, fi.second_motion(first_direction))
-    diagram, plant, residuals, bank, loggers = build_diagnosis_diagram(
-        config, directions, faulty_wheels)
+    diagram, plant, residuals, bank, isolator, loggers = \
+        build_diagnosis_diagram(config, directions, faulty_wheels, strategy)
     simulator = make_simulator(diagram, config.integration)
     context = simulator.get_mutable_context()
     plant.SetPose(plant.GetMyMutableContextFromRoot(context), start_pose)
-    residual_context = residuals.GetMyContextFromRoot(context)
-    bank_context = bank.GetMyContextFromRoot(context)
-    motion = config.motion
-    decide_at = (2 * motion.ramp_s + motion.cruise_s, 
-                 motion.duration_s + 2 * motion.ramp_s + motion.cruise_s)
-    true_set = frozenset(int(w) for w in faulty_wheels)
-    margin = config.bank.decision_margin
-
-    def bank_decision():
-        best, lead = bank.leader(bank_context)
-        return (tuple(frozenset(best) for _ in [0]) if lead > margin
-                else None)
-
-    flags, candidates, used, isolation = [], None, 0, None
-    for k in range(2):
-        used = k + 1
-        if strategy == "tables":
-            simulator.AdvanceTo(decide_at[k])
-            f = residuals.GetOutputPort("flags").Eval(residual_context).copy()
-            flags.append(f.tolist())
-            if k == 0:
-                candidates = fi.table_candidates(directions[0], f)
-            else:
-                candidates = fi.resolve(candidates, directions[1], f)
-            if len(candidates) <= 1:
-                break
-        else:
-            # decide as soon as the bank does, within this motion
-            start = simulator.get_context().get_time()
-            step = 1.0 / config.noise.rate_hz
-            t = start
-            while t < decide_at[k] - 1e-9:
-                t = min(t + step, decide_at[k])
-                simulator.AdvanceTo(t)
-                decision = bank_decision()
-                if decision is not None:
-                    break
-            flags.append(residuals.GetOutputPort("flags").Eval(
-                residual_context).tolist())
-            if decision is not None:
-                candidates = () if not decision[0] else decision
-                isolation = t
-                break
-            ambiguous = bank.GetOutputPort("ambiguity").Eval(bank_context)
-            candidates = tuple(frozenset(h) for h, a in zip(HYPOTHESES,
-                                                          ambiguous) if a)
-    if strategy == "tables":
-        isolation = decide_at[used - 1] if candidates else None
-    elif len(candidates) == 1 and isolation is None:
-        isolation = decide_at[used - 1]   # single member of the ambiguity set
-    elif len(candidates) != 1:
-        isolation = None
+    simulator.AdvanceTo(2 * config.motion.duration_s)
+    iso_context = isolator.GetMyContextFromRoot(context)
     signals, t = {}, None
     for name, logger in loggers.items():
         log = logger.FindLog(context)
         t = log.sample_times() if t is None else t
         signals[name] = log.data().T.copy()
-    detection = _detection_time(strategy, signals, t, residuals,
-                                residual_context, margin)
-    return DiagnosisRun(true_set, directions[:used], tuple(candidates), used,
-                        detection, isolation, t, signals, flags)
+    motions = sorted({int(m) for m in signals["motion_index"][:, 0] if m >= 0})
+    ambiguity = isolator.GetOutputPort("ambiguity").Eval(iso_context)
+    candidates = tuple(frozenset(h) for h, a in zip(HYPOTHESES, ambiguity) if a)
+    decided = isolator.GetOutputPort("decided").Eval(iso_context)[0] > 0
+    if strategy == "bank" and decided:
+        fault = isolator.GetOutputPort("fault_state").Eval(iso_context)
+        best = frozenset(int(i) + 1 for i in np.flatnonzero(fault))
+        candidates = (best,) if best else ()
+    elif strategy == "tables" and decided and not any(
+            signals["flags"][:, :].ravel()):
+        candidates = ()
+    when = isolator.decision_time(iso_context)
+    isolation = (float(when) if candidates and len(candidates) == 1
+                 and math.isfinite(when) else None)
+    if len(candidates) == 1 and isolation is None:
+        isolation = float(t[-1])
+    flags = []
+    for k in motions:
+        rows = np.flatnonzero(signals["motion_index"][:, 0] == k)
+        flags.append(signals["flags"][rows[-1]].tolist())
+    detection = _detection_time(strategy, signals, t,
+                                config.bank.decision_margin)
+    true_set = frozenset(int(w) for w in faulty_wheels)
+    return DiagnosisRun(true_set, directions[:len(motions)], candidates,
+                        len(motions), detection, isolation, t, signals, flags)
 
 
-def _detection_time(strategy, signals, t, residuals, residual_context,
-                    margin):
+def _detection_time(strategy, signals, t, margin):
     """First time the residual generator detected a fault (tables) or the
     no-fault hypothesis fell behind the leader by the decision margin
     (bank)."""
@@ -218,7 +210,7 @@ def false_alarm_run(config: DiagnosisConfig, duration_s: float = 10.0,
         config, noise=dataclasses.replace(config.noise, seed=seed))
     n = math.ceil(duration_s / config.motion.duration_s)
     directions = [("1a", "2a", "1b", "2b")[k % 4] for k in range(n)]
-    diagram, plant, residuals, bank, loggers = build_diagnosis_diagram(
+    diagram, plant, residuals, bank, _, loggers = build_diagnosis_diagram(
         config, directions, ())
     simulator = make_simulator(diagram, config.integration)
     simulator.AdvanceTo(duration_s)

@@ -75,7 +75,7 @@ def speed_profile(config: MotionConfig, t: float):
 
 
 class DiagnosticMotionController(LeafSystem):
-    """Runs a sequence of diagnostic motions, at torque level.
+    """Runs diagnostic motions at torque level, each after the isolator asks.
 
     .. pydrake_system::
 
@@ -87,14 +87,17 @@ class DiagnosticMotionController(LeafSystem):
         - commanded_wheel_speeds
         - motion_index
 
-    - ``motion_request`` (1, optional): index into the motion list of the
-      next motion wanted after the current one (the supervisor's request);
-      unconnected, the motions run back to back.
+    The first motion starts at `start_time_s`. When a motion (rest included)
+    is over, the next one in `directions` starts only if
+    ``motion_request`` (1) is above 0.5 (the fault isolator's request for a
+    further motion); unconnected, the motions run back to back. Then the
+    controller stops (``motion_index`` -1, zero torque).
+
     - ``wheel_torques`` (4): the feedforward torques of the active motion.
     - ``commanded_wheel_speeds`` (4): H v_ref / r of the active motion, what
       the residual generator integrates.
-    - ``motion_index`` (1): number of the active motion (0, 1, ...); after
-      the last motion, -1.
+    - ``motion_index`` (1): number of the active motion (0, 1, ...), -1
+      before the first and after the last.
     """
 
     def __init__(self, model: MecanumModel, directions, config=None,
@@ -106,42 +109,58 @@ class DiagnosticMotionController(LeafSystem):
             if d not in DIRECTIONS:
                 raise ValueError(f"diagnostic direction {d!r} is not one of "
                                  f"{', '.join(DIRECTIONS)}")
+        if not directions:
+            raise ValueError("directions must name at least one motion")
         self._directions = [np.array(DIRECTIONS[d] + (0.0,))
                             for d in directions]
-        self._start = start_time_s
         self._allocation = np.linalg.pinv(model.A_m)
+        self._request = self.DeclareVectorInputPort("motion_request", 1)
+        # Discrete state: active motion (-1: none), its start time, and
+        # whether the sequence is over.
+        self._state = self.DeclareDiscreteState([-1.0, start_time_s, 0.0])
+        self.DeclarePeriodicDiscreteUpdateEvent(0.01, 0.0, self._advance)
+        self.DeclareInitializationDiscreteUpdateEvent(self._advance)
         self.DeclareVectorOutputPort("wheel_torques", 4, self._calc_torques)
         self.DeclareVectorOutputPort("commanded_wheel_speeds", 4,
                                      self._calc_speeds)
-        self.DeclareVectorOutputPort("motion_index", 1, self._calc_index)
+        self.DeclareVectorOutputPort(
+            "motion_index", 1, lambda c, o: o.SetFromVector(
+                [c.get_discrete_state(self._state).value()[0]]),
+            prerequisites_of_calc={self.xd_ticket()})
 
-    def _phase(self, t):
-        """(motion number or -1, time into that motion)."""
-        local = t - self._start
-        if local < 0:
-            return -1, 0.0
-        k = int(local // self._config.duration_s)
-        if k >= len(self._directions):
-            return -1, 0.0
-        return k, local - k * self._config.duration_s
+    def _advance(self, context, discrete_state):
+        k, start, over = context.get_discrete_state(self._state).value()
+        t = context.get_time()
+        if over:
+            return
+        if k < 0:
+            if t >= start - 1e-9:
+                k, start = 0, t
+        elif t - start >= self._config.duration_s - 1e-9:
+            wanted = (not self._request.HasValue(context)
+                      or self._request.Eval(context)[0] > 0.5)
+            if wanted and k + 1 < len(self._directions):
+                k, start = k + 1, t
+            else:
+                k, over = -1, 1.0
+        discrete_state.get_mutable_vector(self._state).SetFromVector(
+            [k, start, over])
 
-    def reference(self, t):
-        """Body velocity reference and its derivative (3 each) at time t."""
-        k, local = self._phase(t)
+    def reference(self, context):
+        """Body velocity reference and its derivative (3 each)."""
+        k, start, _ = context.get_discrete_state(self._state).value()
         if k < 0:
             return np.zeros(3), np.zeros(3)
-        v, a = speed_profile(self._config, local)
-        return v * self._directions[k], a * self._directions[k]
+        v, a = speed_profile(self._config, context.get_time() - start)
+        direction = self._directions[int(k)]
+        return v * direction, a * direction
 
     def _calc_torques(self, context, output):
-        v, a = self.reference(context.get_time())
+        v, a = self.reference(context)
         model = self._model
         output.SetFromVector(self._allocation @ (
             model.M_m @ a + model.reduced_bias(v)))
 
     def _calc_speeds(self, context, output):
-        v, _ = self.reference(context.get_time())
+        v, _ = self.reference(context)
         output.SetFromVector(self._model.wheel_speeds_from_body_velocity(v))
-
-    def _calc_index(self, context, output):
-        output.SetFromVector([self._phase(context.get_time())[0]])

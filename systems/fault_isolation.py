@@ -8,7 +8,14 @@ the body frame at the start of the motion (y for 1a/1b, x for 2a/2b), so
 the tables apply whatever the start heading.
 """
 
+import math
+
+import numpy as np
+from pydrake.systems.framework import LeafSystem
+
 from systems.diagnostic_motion import ORTHOGONAL
+from systems.faults import fault_mask
+from systems.hypothesis_bank import HYPOTHESES
 
 F = frozenset
 
@@ -81,3 +88,88 @@ def resolve(candidates, direction2: str, flags2):
     (no active residual counts as the (0, 0) cell)."""
     second = set(_cell(direction2, signature(direction2, flags2)))
     return tuple(c for c in candidates if c in second)
+
+
+def hypothesis_mask(candidates) -> np.ndarray:
+    """0/1 vector over HYPOTHESES of the given fault sets."""
+    return np.array([1.0 if frozenset(h) in set(candidates) else 0.0
+                     for h in HYPOTHESES])
+
+
+class TableIsolator(LeafSystem):
+    """The thesis's decision tables as a fault isolator.
+
+    .. pydrake_system::
+
+        name: TableIsolator
+        input_ports:
+        - flags
+        - motion_index
+        output_ports:
+        - fault_state
+        - ambiguity
+        - request_motion
+        - decided
+
+    At `decision_time_s` into each diagnostic motion it reads the residual
+    flags: after the first motion, Table 3-3 gives the candidates; when two
+    remain it raises ``request_motion`` for the orthogonal motion, whose
+    signature then picks one. ``fault_state`` (4) is the isolated set;
+    ``ambiguity`` (11, over `HYPOTHESES`) the candidates left; ``decided``
+    1 once the diagnosis is over (a set, or no fault).
+    """
+
+    def __init__(self, directions, decision_time_s: float, period_s: float):
+        super().__init__()
+        if len(directions) != 2 or directions[1] != ORTHOGONAL[directions[0]]:
+            raise ValueError("directions must be a first direction and its "
+                             f"orthogonal one; got {directions}")
+        self._directions = tuple(directions)
+        self._decide = decision_time_s
+        self._flags = self.DeclareVectorInputPort("flags", 3)
+        self._motion = self.DeclareVectorInputPort("motion_index", 1)
+        n = len(HYPOTHESES)
+        # motion, its start, evaluated, decided, request, decision time,
+        # fault state (4), candidates (n)
+        self._state = self.DeclareDiscreteState(
+            np.concatenate([[-1.0, 0.0, 0.0, 0.0, 0.0, math.nan],
+                            np.zeros(4 + n)]))
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
+        ticket = {self.xd_ticket()}
+        for name, part in (("fault_state", slice(6, 10)),
+                           ("ambiguity", slice(10, 10 + n)),
+                           ("request_motion", slice(4, 5)),
+                           ("decided", slice(3, 4))):
+            self.DeclareVectorOutputPort(
+                name, part.stop - part.start,
+                lambda c, o, part=part: o.SetFromVector(
+                    c.get_discrete_state(self._state).value()[part]),
+                prerequisites_of_calc=ticket)
+
+    def decision_time(self, context) -> float:
+        """When the diagnosis ended (nan: not yet)."""
+        return float(context.get_discrete_state(self._state).value()[5])
+
+    def _update(self, context, discrete_state):
+        s = context.get_discrete_state(self._state).value().copy()
+        motion = int(self._motion.Eval(context)[0])
+        t = context.get_time()
+        if motion != int(s[0]):
+            s[0], s[1], s[2] = motion, t, 0.0
+        if motion >= 0 and not s[2] and not s[3] and t - s[1] >= self._decide:
+            s[2] = 1.0
+            flags = self._flags.Eval(context)
+            if motion == 0:
+                candidates = table_candidates(self._directions[0], flags)
+            else:
+                previous = [frozenset(h) for h, m in zip(HYPOTHESES, s[10:])
+                            if m]
+                candidates = resolve(previous, self._directions[1], flags)
+            s[10:] = hypothesis_mask(candidates)
+            if len(candidates) > 1 and motion == 0:
+                s[4] = 1.0
+            else:
+                s[3], s[4], s[5] = 1.0, 0.0, t
+                if len(candidates) == 1:
+                    s[6:10] = fault_mask(sorted(candidates[0]))
+        discrete_state.get_mutable_vector(self._state).SetFromVector(s)

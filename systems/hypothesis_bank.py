@@ -38,6 +38,9 @@ class BankConfig:
     decision_margin: float = 12.0
     #: Margin within which hypotheses are reported as ambiguous.
     ambiguity_margin: float = 4.0
+    #: With a motion_index input: ask for a further motion when nothing is
+    #: decided this long into a motion [s].
+    motion_decision_s: float = 1.1
     #: Measurement noise assumed by the filters [m, rad].
     position_sigma_m: float = 0.002
     heading_sigma_rad: float = math.radians(0.3)
@@ -103,17 +106,19 @@ class HypothesisBank(LeafSystem):
         input_ports:
         - measured_pose
         - commanded_torques
-        - reset
+        - motion_index
         output_ports:
         - fault_state
         - log_likelihoods
         - ambiguity
+        - request_motion
         - decided
 
     - ``commanded_torques`` (4): what the controller asks of the wheels
       (before any fault).
-    - ``reset`` (1, optional): a change of value restarts the filters from
-      the current measurement at rest (e.g. the diagnostic motion index).
+    - ``motion_index`` (1, optional): the diagnostic motion running; with
+      it, ``request_motion`` rises when a motion has run
+      `motion_decision_s` without a decision (not even "no fault").
     - ``fault_state`` (4): the isolated fault set (1 per faulty wheel), once
       a hypothesis has led every other by `decision_margin`; latched
       (faults are permanent, thesis assumption 3).
@@ -121,8 +126,8 @@ class HypothesisBank(LeafSystem):
       of `HYPOTHESES`.
     - ``ambiguity`` (11): 1 for each hypothesis within `ambiguity_margin`
       of the best.
-    - ``decided`` (1): 1 once a fault set (or, with `decide_healthy`, "no
-      fault") has been isolated.
+    - ``decided`` (1): 1 once a fault set has been isolated, or once "no
+      fault" leads every other hypothesis by the margin during a motion.
     """
 
     def __init__(self, model: MecanumModel, period_s: float,
@@ -147,21 +152,25 @@ class HypothesisBank(LeafSystem):
         self._n = n
         self._pose = self.DeclareVectorInputPort("measured_pose", 3)
         self._tau = self.DeclareVectorInputPort("commanded_torques", 4)
-        self._reset = self.DeclareVectorInputPort("reset", 1)
+        self._motion = self.DeclareVectorInputPort("motion_index", 1)
         # Layout: per hypothesis state (6) and covariance (36), then the
-        # log-likelihoods (n), the decision (4), decided flag, reset value,
-        # initialized flag, the torques read at the last two updates (8).
+        # log-likelihoods (n), the decision (4), decided flag, motion index,
+        # initialized flag, the torques read at the last two updates (8),
+        # the motion's start time, request flag, decision time.
         self._size = n * 42
-        self._state = self.DeclareDiscreteState(self._size + n + 15)
+        self._state = self.DeclareDiscreteState(self._size + n + 18)
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
         ticket = {self.xd_ticket()}
         L = slice(self._size, self._size + n)
         D = slice(self._size + n, self._size + n + 4)
         self._L, self._D = L, D
         self._DECIDED = self._size + n + 4
-        self._RESET = self._size + n + 5
+        self._MOTION = self._size + n + 5
         self._INIT = self._size + n + 6
         self._TAU = slice(self._size + n + 7, self._size + n + 15)
+        self._START = self._size + n + 15
+        self._REQUEST = self._size + n + 16
+        self._WHEN = self._size + n + 17
         self.DeclareVectorOutputPort(
             "fault_state", 4, lambda ctx, o: o.SetFromVector(
                 self._xd(ctx)[D]), prerequisites_of_calc=ticket)
@@ -171,8 +180,15 @@ class HypothesisBank(LeafSystem):
         self.DeclareVectorOutputPort("ambiguity", n, self._calc_ambiguity,
                                      prerequisites_of_calc=ticket)
         self.DeclareVectorOutputPort(
+            "request_motion", 1, lambda ctx, o: o.SetFromVector(
+                [self._xd(ctx)[self._REQUEST]]), prerequisites_of_calc=ticket)
+        self.DeclareVectorOutputPort(
             "decided", 1, lambda ctx, o: o.SetFromVector(
                 [self._xd(ctx)[self._DECIDED]]), prerequisites_of_calc=ticket)
+
+    def decision_time(self, context) -> float:
+        """When the bank decided (nan: not yet)."""
+        return float(self._xd(context)[self._WHEN])
 
     def _xd(self, context):
         return context.get_discrete_state(self._state).value()
@@ -207,11 +223,15 @@ class HypothesisBank(LeafSystem):
     def _update(self, context, discrete_state):
         s = self._xd(context).copy()
         pose = self._pose.Eval(context)
-        reset = float(self._reset.Eval(context)[0]) if self._reset.HasValue(
-            context) else 0.0
-        if s[self._INIT] == 0 or reset != s[self._RESET]:
+        t = context.get_time()
+        motion = (int(self._motion.Eval(context)[0])
+                  if self._motion.HasValue(context) else -1)
+        if motion != s[self._MOTION]:
+            s[self._MOTION], s[self._START] = motion, t
+        if s[self._INIT] == 0:
             self._restart(s, pose)
-            s[self._INIT], s[self._RESET] = 1.0, reset
+            s[self._INIT] = 1.0
+            s[self._WHEN] = math.nan
             tau_now = self._tau.Eval(context)
             s[self._TAU] = np.concatenate([tau_now, tau_now])
             discrete_state.get_mutable_vector(self._state).SetFromVector(s)
@@ -246,9 +266,15 @@ class HypothesisBank(LeafSystem):
         order = np.argsort(L)[::-1]
         if s[self._DECIDED] == 0 and L[order[0]] - L[order[1]] > c.decision_margin:
             best = HYPOTHESES[order[0]]
-            if best:
+            # "no fault" ends a diagnostic motion's diagnosis; during free
+            # motion the bank keeps watching.
+            if best or motion >= 0:
                 s[self._D] = [1.0 if (i + 1) in best else 0.0 for i in range(4)]
-                s[self._DECIDED] = 1.0
+                s[self._DECIDED], s[self._WHEN] = 1.0, t
+                s[self._REQUEST] = 0.0
+        if (s[self._DECIDED] == 0 and motion >= 0
+                and t - s[self._START] >= c.motion_decision_s):
+            s[self._REQUEST] = 1.0
         discrete_state.get_mutable_vector(self._state).SetFromVector(s)
 
     def leader(self, context):
