@@ -84,3 +84,27 @@ def test_thesis_example_wheels_1_and_3():
     assert resolve(first, "2a", [0, 0, 0]) == (frozenset({1, 3}),)
     assert resolve(first, "2a", [1, -1, -1]) == (frozenset({1}),)
     assert table_candidates("1a", [0, 0, 0]) == ()
+
+
+def test_second_motion_runs_only_on_request():
+    from pydrake.systems.framework import DiagramBuilder as Builder
+    from systems.diagnostic_motion import DiagnosticMotionController, MotionConfig
+
+    config = MotionConfig(speed_mps=0.2, ramp_s=0.25, cruise_s=0.5, rest_s=0.5)
+    times = [0.1, config.duration_s + 0.1, 2 * config.duration_s + 0.1]
+    for request, expected in ((None, [0, 1, -1]), (0.0, [0, -1, -1]),
+                              (1.0, [0, 1, -1])):
+        builder = Builder()
+        motion = builder.AddSystem(DiagnosticMotionController(
+            MODEL, ["1a", "2a"], config))
+        if request is not None:
+            source = builder.AddSystem(ConstantVectorSource([request]))
+            builder.Connect(source.get_output_port(),
+                            motion.GetInputPort("motion_request"))
+        sim = Simulator(builder.Build())
+        context = motion.GetMyContextFromRoot(sim.get_context())
+        seen = []
+        for t in times:
+            sim.AdvanceTo(t)
+            seen.append(int(motion.GetOutputPort("motion_index").Eval(context)[0]))
+        assert seen == expected, (request, seen)
