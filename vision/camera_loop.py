@@ -1,0 +1,124 @@
+"""Plug the marker camera after a planar pose output port.
+
+    plant.pose -> PlanarPoseToGeometryPose -> SceneGraph -> RgbdSensor
+               -> MarkerPoseEstimator -> (PoseVelocityEstimator)
+
+Nothing downstream of the estimator sees the ground-truth pose: the only
+path from ``pose_output_port`` to the estimate goes through the rendered
+image.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from pydrake.geometry import SceneGraph
+from pydrake.systems.framework import DiagramBuilder, OutputPort
+from pydrake.systems.sensors import RgbdSensor
+
+from vision.estimator import DetectionFaults, MarkerPoseEstimator
+from vision.marker import MarkerConfig
+from vision.scene import CameraConfig, MarkerScene, PlanarPoseToGeometryPose, add_marker_scene
+from vision.velocity_filter import PoseVelocityEstimator, VelocityFilterConfig
+
+
+@dataclass
+class MarkerCameraHandles:
+    """Systems added by :func:`add_marker_camera`."""
+
+    scene_graph: SceneGraph
+    sensor: RgbdSensor
+    estimator: MarkerPoseEstimator
+    pose_to_geometry: PlanarPoseToGeometryPose
+    velocity_filter: PoseVelocityEstimator | None
+    scene: MarkerScene
+
+
+def add_marker_camera(builder: DiagramBuilder, pose_output_port: OutputPort,
+                      camera_config: CameraConfig | None = None,
+                      marker_config: MarkerConfig | None = None, *,
+                      latency_s: float = 0.0,
+                      faults: DetectionFaults | None = None,
+                      initial_pose=(0.0, 0.0, 0.0),
+                      velocity_filter: VelocityFilterConfig | bool | None = True,
+                      scene_graph: SceneGraph | None = None,
+                      wall_radius_m: float | None = None,
+                      obstacles=()) -> MarkerCameraHandles:
+    """Add scene, camera, marker pose estimator (and velocity filter).
+
+    ``pose_output_port``: a (x, y, theta) vector output already in
+    ``builder`` (e.g. ``MecanumSlipPlant``'s "pose"). ``initial_pose`` seeds
+    the estimator's held pose and the heading unwrapping (pass the plant's
+    initial pose). ``velocity_filter``: a config, True for the default one
+    (at the camera frame rate), or False / None for none.
+    ``wall_radius_m`` and ``obstacles`` ((x, y, radius) triples) only add
+    rendered geometry. Returns the handles; the estimator's outputs are
+    ``pose``, ``valid``, ``timestamp``; the filter's ``pose``,
+    ``body_velocity``, ``world_velocity``, ``valid``.
+    """
+    camera_config = camera_config or CameraConfig()
+    marker_config = marker_config or MarkerConfig()
+    scene = add_marker_scene(builder, camera_config, marker_config, scene_graph=scene_graph,
+                             wall_radius_m=wall_radius_m, obstacles=obstacles)
+    builder.Connect(pose_output_port, scene.pose_to_geometry.get_input_port())
+    estimator = builder.AddSystem(MarkerPoseEstimator(
+        camera_config, marker_config, scene.marker_height_m, latency_s=latency_s,
+        faults=faults, initial_pose=initial_pose))
+    estimator.set_name("marker_pose_estimator")
+    builder.Connect(scene.sensor.color_image_output_port(),
+                    estimator.get_color_image_input_port())
+    vfilter = None
+    if velocity_filter:
+        config = (velocity_filter if isinstance(velocity_filter, VelocityFilterConfig)
+                  else VelocityFilterConfig(period_s=estimator.period_s))
+        vfilter = builder.AddSystem(PoseVelocityEstimator(config))
+        vfilter.set_name("pose_velocity_estimator")
+        for name in ("pose", "valid", "timestamp"):
+            builder.Connect(estimator.GetOutputPort(name), vfilter.GetInputPort(name))
+    return MarkerCameraHandles(scene_graph=scene.scene_graph, sensor=scene.sensor,
+                               estimator=estimator, pose_to_geometry=scene.pose_to_geometry,
+                               velocity_filter=vfilter, scene=scene)
+
+
+def benchmark_camera(duration_s: float = 2.0, camera_config: CameraConfig | None = None,
+                     marker_config: MarkerConfig | None = None) -> dict:
+    """Time the camera loop alone on a circular test trajectory.
+
+    Returns the estimator's :meth:`~MarkerPoseEstimator.timing_summary` (ms
+    per frame: render, detect, estimate; the first frame, which sets up VTK,
+    excluded), the detection rate and the real-time factor of the camera
+    loop on its own. For ``mecanum-ftc bench``.
+    """
+    import math
+    import time
+
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import LeafSystem
+
+    class _Circle(LeafSystem):
+        def __init__(self):
+            super().__init__()
+            self.DeclareVectorOutputPort("pose", 3, self._calc)
+
+        def _calc(self, context, output):
+            t = context.get_time()
+            output.SetFromVector([1.5 * math.cos(0.4 * t), 1.5 * math.sin(0.4 * t),
+                                  0.4 * t + 0.5 * math.pi])
+
+    builder = DiagramBuilder()
+    source = builder.AddSystem(_Circle())
+    handles = add_marker_camera(builder, source.get_output_port(), camera_config,
+                                marker_config, initial_pose=(1.5, 0.0, 0.5 * math.pi),
+                                velocity_filter=False)
+    simulator = Simulator(builder.Build())
+    simulator.Initialize()
+    start = time.perf_counter()
+    simulator.AdvanceTo(duration_s)
+    wall = time.perf_counter() - start
+    context = handles.estimator.GetMyContextFromRoot(simulator.get_context())
+    result = dict(handles.estimator.timing_summary())
+    result["detection_rate"] = float(handles.estimator.frame_counts(context)["detection_rate"])
+    result["real_time_factor"] = duration_s / wall
+    result["width"], result["height"] = (handles.estimator.camera_config.width,
+                                         handles.estimator.camera_config.height)
+    return result

@@ -1,0 +1,594 @@
+"""Marker pose from the ceiling camera image: detection, planar fit, latency.
+
+The estimate: ``cv2.aruco.ArucoDetector`` finds the marker (sub-pixel corner
+refinement, ``CORNER_REFINE_SUBPIX``); straight-line fits to the marker's four
+outer edges then place the corners about 5x more accurately
+(:func:`refine_corners_with_edges`: 0.08 px RMS instead of 0.44 px on the
+default camera); the four corners are back-projected through the camera
+model onto the known marker plane (z = marker height above the floor), and a
+2D rigid transform (Kabsch in the plane) maps the marker's corners in the body
+frame onto them. For a camera that looks straight down this is far more
+accurate than an unconstrained PnP, which has to find the (ambiguous) tilt from
+the same four points; :func:`ippe_pose_from_corners` (``SOLVEPNP_IPPE_SQUARE``)
+is kept as a cross-check only.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
+from pydrake.systems.sensors import ImageRgba8U
+
+from vision.marker import MarkerConfig, aruco_dictionary
+from vision.scene import CameraConfig, marker_plane_height_m
+
+
+def wrap_angle(angle):
+    """Angle(s) wrapped to [-pi, pi)."""
+    return (np.asarray(angle) + math.pi) % (2.0 * math.pi) - math.pi
+
+
+# --------------------------------------------------------------------------
+# Detection and pose estimation (plain functions, usable without Drake).
+# --------------------------------------------------------------------------
+
+def make_detector(marker_config: MarkerConfig, *, refine_win_size: int = 5,
+                  refine_relative_win: float = 0.5, refine_max_iterations: int = 50,
+                  refine_min_accuracy: float = 0.001) -> cv2.aruco.ArucoDetector:
+    """An ``ArucoDetector`` for the marker's dictionary with sub-pixel corner
+    refinement (``CORNER_REFINE_SUBPIX``).
+
+    OpenCV sizes ``cornerSubPix``'s half-window as the smaller of
+    ``refine_win_size`` and ``refine_relative_win`` times the imaged marker
+    cell (module): a window that reaches past the one-cell black border into
+    the data bits pulls the corner off by pixels (measured: a 7 x 7 window on
+    4.4 px cells gave 1.2 px RMS corner error, a 5 x 5 one 0.4 px). The
+    default camera images a cell with about 3.7 px, giving a half-window of
+    2 px (5 x 5). (A relative size of 0 forces a 3 x 3 window.)
+    """
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    params.cornerRefinementWinSize = int(refine_win_size)
+    params.relativeCornerRefinmentWinSize = float(refine_relative_win)
+    params.cornerRefinementMaxIterations = int(refine_max_iterations)
+    params.cornerRefinementMinAccuracy = float(refine_min_accuracy)
+    return cv2.aruco.ArucoDetector(aruco_dictionary(marker_config.dictionary), params,
+                                   cv2.aruco.RefineParameters())
+
+
+def detect_marker(detector: cv2.aruco.ArucoDetector, gray: np.ndarray,
+                  marker_id: int) -> np.ndarray | None:
+    """Refined corners (4, 2) float64 [px], TL, TR, BR, BL, of marker
+    ``marker_id`` in the grey image, or None if it is not found."""
+    corners, ids, _ = detector.detectMarkers(gray)
+    if ids is None:
+        return None
+    for k, found in enumerate(ids.ravel()):
+        if found == marker_id:
+            return corners[k].reshape(4, 2).astype(np.float64)
+    return None
+
+
+def _bilinear(gray: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Bilinear samples of a 2D image at float pixel coordinates (in range)."""
+    u0 = np.floor(u).astype(np.intp)
+    v0 = np.floor(v).astype(np.intp)
+    fu = u - u0
+    fv = v - v0
+    img = gray
+    p00 = img[v0, u0]
+    p01 = img[v0, u0 + 1]
+    p10 = img[v0 + 1, u0]
+    p11 = img[v0 + 1, u0 + 1]
+    return ((p00 * (1.0 - fu) + p01 * fu) * (1.0 - fv)
+            + (p10 * (1.0 - fu) + p11 * fu) * fv)
+
+
+def refine_corners_with_edges(gray: np.ndarray, corners: np.ndarray, cells: int, *,
+                              iterations: int = 3, max_shift_cells: float = 0.4
+                              ) -> np.ndarray | None:
+    """Corners from straight-line fits to the four outer edges of the marker.
+
+    ``cornerSubPix`` (ArUco's ``CORNER_REFINE_SUBPIX``) locates an L-shaped
+    corner only to a few tenths of a pixel, and not without bias. The four
+    outer edges of the black square carry far more information: along each
+    side (corners excluded) this samples intensity profiles across the edge,
+    places the edge in each profile by the area under the normalised step
+    (unbiased for any symmetric blur, such as the renderer's texture
+    filter), fits a straight line to those points and intersects the lines of
+    neighbouring sides. The profiles stay within the black border and the
+    white quiet zone (both one cell wide): ``cells`` is the number of cells
+    across the black square.
+
+    ``corners`` (4, 2) TL, TR, BR, BL in pixels of ``gray``. Returns the
+    refined corners, or None if the marker is too small, too close to the
+    image border, or a corner would move more than ``max_shift_cells`` cells.
+    """
+    corners = np.asarray(corners, dtype=np.float64)
+    h, w = gray.shape
+    refined = corners.copy()
+    for _ in range(iterations):
+        a = refined
+        b = np.roll(refined, -1, axis=0)
+        sides = b - a
+        lengths = np.hypot(sides[:, 0], sides[:, 1])
+        if lengths.min() < 4.0 * cells * 0.5:
+            return None
+        d = sides / lengths[:, None]
+        n = np.column_stack([d[:, 1], -d[:, 0]])          # outward normal (image cw order)
+        cell_px = lengths.mean() / cells
+        half = float(np.clip(0.6 * cell_px, 1.0, 4.0))     # profile half-length [px]
+        step = 0.25
+        offsets = -half + step * (np.arange(int(round(2 * half / step))) + 0.5)
+        margin = half + 1.5
+        count = max(4, int(lengths.min() - 2 * margin))
+        frac = np.linspace(0.0, 1.0, count)
+        along = margin + frac[None, :] * (lengths[:, None] - 2 * margin)   # (4, m)
+        # Sample points (4, m, k).
+        pu = (a[:, 0, None, None] + along[:, :, None] * d[:, 0, None, None]
+              + offsets[None, None, :] * n[:, 0, None, None])
+        pv = (a[:, 1, None, None] + along[:, :, None] * d[:, 1, None, None]
+              + offsets[None, None, :] * n[:, 1, None, None])
+        if pu.min() < 0 or pv.min() < 0 or pu.max() >= w - 1 or pv.max() >= h - 1:
+            return None
+        profiles = _bilinear(gray, pu, pv)
+        k_end = max(1, len(offsets) // 6)
+        lo = np.median(profiles[:, :, :k_end].reshape(4, -1), axis=1)
+        hi = np.median(profiles[:, :, -k_end:].reshape(4, -1), axis=1)
+        contrast = hi - lo
+        if contrast.min() < 20.0:
+            return None
+        dark = np.clip((hi[:, None, None] - profiles) / contrast[:, None, None], 0.0, 1.0)
+        edge = -half + step * dark.sum(axis=2)             # (4, m) offsets along n
+        # Line s = alpha + beta * along for each side (least squares).
+        x = along - along.mean(axis=1, keepdims=True)
+        beta = (x * edge).sum(axis=1) / (x * x).sum(axis=1)
+        alpha = edge.mean(axis=1) - beta * along.mean(axis=1)
+        points = a + alpha[:, None] * n                      # line point at along = 0
+        directions = d + beta[:, None] * n
+        # Corner i = intersection of side i-1 and side i.
+        p_prev, d_prev = np.roll(points, 1, axis=0), np.roll(directions, 1, axis=0)
+        rhs = points - p_prev
+        det = d_prev[:, 0] * (-directions[:, 1]) - d_prev[:, 1] * (-directions[:, 0])
+        s_prev = (rhs[:, 0] * (-directions[:, 1]) - rhs[:, 1] * (-directions[:, 0])) / det
+        refined = p_prev + s_prev[:, None] * d_prev
+    cell_px = np.mean(np.hypot(*(np.roll(corners, -1, axis=0) - corners).T)) / cells
+    if np.max(np.hypot(*(refined - corners).T)) > max_shift_cells * cell_px:
+        return None
+    return refined
+
+
+def fit_rigid_2d(model: np.ndarray, observed: np.ndarray):
+    """Least-squares 2D rigid transform: observed ~ R(theta) model + t.
+
+    Returns (theta, t (2,), rms residual). Closed form (Kabsch in the plane):
+    theta = atan2(sum m x o, sum m . o) over the centred point sets.
+    """
+    mc = model.mean(axis=0)
+    oc = observed.mean(axis=0)
+    m = model - mc
+    o = observed - oc
+    theta = math.atan2(float(np.sum(m[:, 0] * o[:, 1] - m[:, 1] * o[:, 0])),
+                       float(np.sum(m[:, 0] * o[:, 0] + m[:, 1] * o[:, 1])))
+    c, s = math.cos(theta), math.sin(theta)
+    R = np.array([[c, -s], [s, c]])
+    t = oc - R @ mc
+    residual = observed - (model @ R.T + t)
+    return theta, t, float(np.sqrt(np.mean(np.sum(residual ** 2, axis=1))))
+
+
+class PlanarMarkerModel:
+    """Back-projection of marker corners onto the marker plane, precomputed
+    for one camera (intrinsics K in OpenCV convention, pose X_WC)."""
+
+    def __init__(self, K: np.ndarray, X_WC, plane_z_m: float, corners_body: np.ndarray):
+        self.K = np.asarray(K, dtype=float)
+        self.R_WC = X_WC.rotation().matrix().copy()
+        self.p_WC = X_WC.translation().copy()
+        self.plane_z = float(plane_z_m)
+        self.corners_body = np.asarray(corners_body, dtype=float)
+        # Ray direction in the world for pixel (u, v): R_WC @ [(u-cx)/fx, (v-cy)/fy, 1]
+        # = A @ [u, v, 1] with A = R_WC @ K^-1.
+        self.A = self.R_WC @ np.linalg.inv(self.K)
+        self._uv1 = np.ones((4, 3))
+
+    def backproject(self, corners_px: np.ndarray) -> np.ndarray:
+        """World (x, y) of the pixels on the marker plane, (N, 2)."""
+        uv1 = self._uv1 if len(corners_px) == 4 else np.ones((len(corners_px), 3))
+        uv1[:, :2] = corners_px
+        rays = uv1 @ self.A.T
+        s = (self.plane_z - self.p_WC[2]) / rays[:, 2]
+        return self.p_WC[:2] + s[:, None] * rays[:, :2]
+
+    def project(self, points_xy: np.ndarray) -> np.ndarray:
+        """Pixels (N, 2) of world points (x, y) on the marker plane."""
+        pts = np.column_stack([points_xy, np.full(len(points_xy), self.plane_z)])
+        p_C = (pts - self.p_WC) @ self.R_WC
+        uvw = p_C @ self.K.T
+        return uvw[:, :2] / uvw[:, 2:3]
+
+    def pose(self, corners_px: np.ndarray):
+        """Robot pose (x, y, theta) from the refined corners (TL, TR, BR, BL)
+        and the rms fit residual on the plane [m]."""
+        theta, t, rms = fit_rigid_2d(self.corners_body, self.backproject(corners_px))
+        return np.array([t[0], t[1], theta]), rms
+
+
+def planar_pose_from_corners(corners_px, K, X_WC, plane_z_m, marker_config: MarkerConfig):
+    """Robot pose (x, y, theta) and the fit rms [m] by the planar fit."""
+    return PlanarMarkerModel(K, X_WC, plane_z_m, marker_config.corners_body()).pose(
+        np.asarray(corners_px, dtype=float))
+
+
+def ippe_pose_from_corners(corners_px, K, X_WC, marker_config: MarkerConfig):
+    """Cross-check: robot pose (x, y, theta) and the marker's tilt [rad] from
+    ``cv2.solvePnP(..., SOLVEPNP_IPPE_SQUARE)`` (no use of the marker height).
+
+    IPPE's marker frame has x along the image's top edge (TL -> TR), y up the
+    image, z out of the marker: corners TL (-s, s), TR (s, s), BR (s, -s),
+    BL (-s, -s). The body frame has x = the marker's y and y = -(its x).
+    Returns (pose (3,), tilt) or (None, None) if solvePnP fails (it returns
+    NaN for some exactly fronto-parallel views, e.g. a marker centred under
+    the camera).
+    """
+    s = 0.5 * marker_config.side_m
+    object_points = np.array([[-s, s, 0.0], [s, s, 0.0], [s, -s, 0.0], [-s, -s, 0.0]])
+    ok, rvec, tvec = cv2.solvePnP(object_points, np.asarray(corners_px, dtype=np.float64),
+                                  np.asarray(K, dtype=np.float64), None,
+                                  flags=cv2.SOLVEPNP_IPPE_SQUARE)
+    if not ok or not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
+        return None, None
+    R_CM = cv2.Rodrigues(rvec)[0]
+    R_WC = X_WC.rotation().matrix()
+    R_WM = R_WC @ R_CM
+    p_WM = R_WC @ tvec.ravel() + X_WC.translation()
+    R_MB = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    R_WB = R_WM @ R_MB
+    theta = math.atan2(R_WB[1, 0], R_WB[0, 0])
+    tilt = math.acos(min(1.0, max(-1.0, R_WB[2, 2])))
+    return np.array([p_WM[0], p_WM[1], theta]), tilt
+
+
+# --------------------------------------------------------------------------
+# Frame drops and occlusions.
+# --------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class DetectionFaults:
+    """Frame-drop and occlusion model of the camera loop.
+
+    - ``drop_probability``: each frame is lost with this probability, drawn
+      from a counter-based generator keyed by (``seed``, frame index), so a
+      run is deterministic and independent of cloning or resetting contexts.
+    - ``occlusions``: time intervals [t0, t1) [s] in which the marker is not
+      visible (no detection).
+    A lost or occluded frame is neither rendered nor detected: the estimator
+    holds its last pose and reports it invalid.
+    """
+
+    drop_probability: float = 0.0
+    occlusions: tuple[tuple[float, float], ...] = ()
+    seed: int = 0
+
+    def __post_init__(self):
+        if not (np.isfinite(self.drop_probability) and 0.0 <= self.drop_probability <= 1.0):
+            raise ValueError("DetectionFaults.drop_probability must be in [0, 1]; "
+                             f"got {self.drop_probability!r}")
+        intervals = tuple(tuple(float(v) for v in interval) for interval in self.occlusions)
+        for interval in intervals:
+            if len(interval) != 2 or not (np.isfinite(interval[0]) and np.isfinite(interval[1])
+                                          and interval[0] < interval[1]):
+                raise ValueError("DetectionFaults.occlusions must be (t0, t1) pairs with "
+                                 f"t0 < t1; got {interval!r}")
+        object.__setattr__(self, "occlusions", intervals)
+        if not (isinstance(self.seed, (int, np.integer)) and self.seed >= 0):
+            raise ValueError(f"DetectionFaults.seed must be an integer >= 0; got {self.seed!r}")
+
+    def frame_lost(self, frame_index: int, t: float) -> bool:
+        for t0, t1 in self.occlusions:
+            if t0 <= t < t1:
+                return True
+        if self.drop_probability <= 0.0:
+            return False
+        if self.drop_probability >= 1.0:
+            return True
+        u = np.random.default_rng((int(self.seed), int(frame_index))).random()
+        return bool(u < self.drop_probability)
+
+
+# --------------------------------------------------------------------------
+# The LeafSystem.
+# --------------------------------------------------------------------------
+
+#: FIFO entry layout: image time, x, y, theta, valid.
+_ENTRY = 5
+#: Track group (4): roi valid, centre u, v [px] of the last detection, unwrapped
+#: heading of the last valid measurement.
+#: Counter group: frames, frames with a detection, frames lost (drop or occlusion).
+_COUNT_FRAMES, _COUNT_DETECTED, _COUNT_LOST = 0, 1, 2
+
+
+class MarkerPoseEstimator(LeafSystem):
+    """Robot pose from the ceiling camera's color image.
+
+    .. pydrake_system::
+
+        name: MarkerPoseEstimator
+        input_ports:
+        - color_image
+        output_ports:
+        - pose
+        - valid
+        - timestamp
+
+    - ``color_image`` (abstract ``ImageRgba8U``): the RgbdSensor's image. It
+      is evaluated (rendered) only in the periodic capture event.
+    - ``pose`` (3): x [m], y [m], theta [rad] of the robot body frame in the
+      world, from the image taken at ``timestamp``; theta is unwrapped
+      (continuous across +-pi, starting from ``initial_pose``'s heading).
+    - ``valid`` (1): 1 if the marker was found in that image, else 0 (the pose
+      is then held from the last valid image).
+    - ``timestamp`` (1): the time [s] the reported image was taken, -inf
+      before the first one is released.
+
+    Capture: a periodic discrete update every ``period_s`` (offset 0) renders,
+    detects and estimates, and pushes (time, pose, valid) into a FIFO in the
+    discrete state. Release: the entry taken ``latency_s`` earlier is copied
+    to the outputs at time t_k + latency_s (a second periodic event with that
+    offset, or the same event if the latency is a whole number of periods).
+    All outputs are state outputs: no direct feedthrough, no algebraic loops.
+
+    Detection: in a region of interest around the last detection (about
+    three marker widths), falling back to the whole image if it fails.
+
+    Time per frame (render, detect, estimate) is profiled on the Python object
+    (:meth:`timing_summary`); that is diagnostics only, never read back.
+
+    Parameters: ``camera_config`` (intrinsics and pose: must be the
+    rendering camera's), ``marker_config``, ``marker_height_m`` (the marker
+    plane above the floor; default from the scene's body dimensions),
+    ``period_s`` (default 1 / frame rate), ``latency_s`` (>= 0), ``faults``
+    (frame drops and occlusions), ``initial_pose`` (held until the first
+    detection; seeds the heading unwrapping), ``use_roi``,
+    ``edge_refinement`` (line fits to the marker edges after
+    CORNER_REFINE_SUBPIX, see :func:`refine_corners_with_edges`; off: about
+    0.8 mm and 0.8 degree RMS instead of 0.13 mm and 0.09 degree).
+    """
+
+    def __init__(self, camera_config: CameraConfig | None = None,
+                 marker_config: MarkerConfig | None = None,
+                 marker_height_m: float | None = None, *,
+                 period_s: float | None = None,
+                 latency_s: float = 0.0,
+                 faults: DetectionFaults | None = None,
+                 initial_pose=(0.0, 0.0, 0.0),
+                 use_roi: bool = True,
+                 edge_refinement: bool = True):
+        super().__init__()
+        self.camera_config = camera_config or CameraConfig()
+        self.marker_config = marker_config or MarkerConfig()
+        self.faults = faults or DetectionFaults()
+        if marker_height_m is None:
+            marker_height_m = marker_plane_height_m(self.marker_config)
+        period = self.camera_config.period_s if period_s is None else period_s
+        if not (np.isfinite(period) and period > 0.0):
+            raise ValueError(f"MarkerPoseEstimator.period_s must be > 0 s; got {period_s!r}")
+        if not (np.isfinite(latency_s) and 0.0 <= latency_s <= 10.0):
+            raise ValueError(f"MarkerPoseEstimator.latency_s must be in [0, 10] s; "
+                             f"got {latency_s!r}")
+        if not (np.isfinite(marker_height_m)
+                and 0.0 <= marker_height_m < self.camera_config.height_m - 0.1):
+            raise ValueError("MarkerPoseEstimator.marker_height_m must be in [0, camera "
+                             f"height - 0.1 m); got {marker_height_m!r}")
+        initial_pose = np.asarray(initial_pose, dtype=float)
+        if initial_pose.shape != (3,) or not np.all(np.isfinite(initial_pose)):
+            raise ValueError(f"MarkerPoseEstimator.initial_pose must be 3 finite values; "
+                             f"got {initial_pose!r}")
+        self.period_s = float(period)
+        self.latency_s = float(latency_s)
+        self.marker_height_m = float(marker_height_m)
+        self.use_roi = bool(use_roi)
+        self.edge_refinement = bool(edge_refinement)
+        self._detector = make_detector(self.marker_config)
+        self._marker_id = int(self.marker_config.marker_id)
+        self.model = PlanarMarkerModel(self.camera_config.intrinsic_matrix(),
+                                       self.camera_config.X_WC(), marker_height_m,
+                                       self.marker_config.corners_body())
+        K = self.model.K
+        distance = self.camera_config.height_m - marker_height_m
+        marker_px = self.marker_config.total_side_m * K[0, 0] / distance
+        self._roi_half = int(math.ceil(1.5 * marker_px)) + 8
+
+        # Latency in whole periods plus a remainder; FIFO capacity.
+        steps = math.floor(self.latency_s / self.period_s + 1e-9)
+        remainder = self.latency_s - steps * self.period_s
+        self._separate_release = remainder > 1e-9 * self.period_s
+        self._fifo_capacity = steps + 2
+        self._time_tol = 1e-6 * self.period_s
+
+        self._image_port = self.DeclareAbstractInputPort(
+            "color_image", AbstractValue.Make(ImageRgba8U()))
+        self._pose_index = self.DeclareDiscreteState(initial_pose)
+        self._valid_index = self.DeclareDiscreteState(1)
+        self._timestamp_index = self.DeclareDiscreteState(BasicVector([-np.inf]))
+        fifo = np.zeros((self._fifo_capacity, _ENTRY))
+        fifo[:, 0] = -np.inf
+        self._fifo_index = self.DeclareDiscreteState(fifo.ravel())
+        self._track_index = self.DeclareDiscreteState(
+            np.array([0.0, 0.0, 0.0, initial_pose[2]]))
+        self._count_index = self.DeclareDiscreteState(3)
+        self.DeclareStateOutputPort("pose", self._pose_index)
+        self.DeclareStateOutputPort("valid", self._valid_index)
+        self.DeclareStateOutputPort("timestamp", self._timestamp_index)
+
+        if self._separate_release:
+            self.DeclarePeriodicDiscreteUpdateEvent(self.period_s, 0.0, self._on_capture)
+            self.DeclarePeriodicDiscreteUpdateEvent(self.period_s, remainder, self._on_release)
+        else:
+            self.DeclarePeriodicDiscreteUpdateEvent(self.period_s, 0.0,
+                                                    self._on_capture_and_release)
+        self.reset_timing()
+
+    # -- ports and state access --------------------------------------------
+
+    def get_color_image_input_port(self):
+        return self._image_port
+
+    def get_pose_output_port(self):
+        return self.GetOutputPort("pose")
+
+    def get_valid_output_port(self):
+        return self.GetOutputPort("valid")
+
+    def get_timestamp_output_port(self):
+        return self.GetOutputPort("timestamp")
+
+    def frame_counts(self, context) -> dict:
+        """Frames captured, with the marker detected, and lost (dropped or
+        occluded), read from the estimator's context."""
+        counts = context.get_discrete_state(self._count_index).get_value()
+        frames = int(counts[_COUNT_FRAMES])
+        return {"frames": frames, "detected": int(counts[_COUNT_DETECTED]),
+                "lost": int(counts[_COUNT_LOST]),
+                "detection_rate": counts[_COUNT_DETECTED] / frames if frames else float("nan")}
+
+    # -- profiling -----------------------------------------------------------
+
+    def reset_timing(self):
+        self._times = np.zeros((256, 3))
+        self._n_times = 0
+
+    def frame_times_s(self) -> np.ndarray:
+        """(N, 3) seconds per processed frame: render, detect, estimate."""
+        return self._times[:self._n_times].copy()
+
+    def timing_summary(self, skip_first: int = 1) -> dict:
+        """Median / 95th percentile / max of the time per processed frame [ms]
+        (the first frame, which sets up the VTK pipeline, is skipped)."""
+        times = self.frame_times_s()[skip_first:] * 1e3
+        if len(times) == 0:
+            return {"frames": 0}
+        total = times.sum(axis=1)
+        return {"frames": int(len(times)),
+                "total_ms_median": float(np.median(total)),
+                "total_ms_p95": float(np.percentile(total, 95)),
+                "total_ms_max": float(total.max()),
+                "render_ms_median": float(np.median(times[:, 0])),
+                "detect_ms_median": float(np.median(times[:, 1])),
+                "estimate_ms_median": float(np.median(times[:, 2]))}
+
+    def _record_time(self, render, detect, estimate):
+        if self._n_times == len(self._times):
+            self._times = np.concatenate([self._times, np.zeros_like(self._times)])
+        self._times[self._n_times] = (render, detect, estimate)
+        self._n_times += 1
+
+    # -- the measurement -----------------------------------------------------
+
+    def measure(self, rgba: np.ndarray, track=None):
+        """Detect and estimate on one RGBA image (H, W, 4).
+
+        ``track`` (roi valid, u, v) seeds the region of interest. Returns
+        (pose (3,) or None, centre (u, v) or None, detect seconds, estimate
+        seconds). The heading is in [-pi, pi).
+        """
+        t0 = time.perf_counter()
+        corners = None
+        h, w = rgba.shape[:2]
+        if self.use_roi and track is not None and track[0] > 0.5:
+            u0 = max(0, int(track[1]) - self._roi_half)
+            v0 = max(0, int(track[2]) - self._roi_half)
+            u1 = min(w, int(track[1]) + self._roi_half + 1)
+            v1 = min(h, int(track[2]) + self._roi_half + 1)
+            if u1 - u0 > 16 and v1 - v0 > 16:
+                gray = cv2.cvtColor(rgba[v0:v1, u0:u1], cv2.COLOR_RGBA2GRAY)
+                corners = self._detect(gray)
+                if corners is not None:
+                    corners[:, 0] += u0
+                    corners[:, 1] += v0
+        if corners is None:
+            gray = cv2.cvtColor(rgba, cv2.COLOR_RGBA2GRAY)
+            corners = self._detect(gray)
+        t1 = time.perf_counter()
+        if corners is None:
+            return None, None, t1 - t0, 0.0
+        pose, _ = self.model.pose(corners)
+        centre = corners.mean(axis=0)
+        return pose, centre, t1 - t0, time.perf_counter() - t1
+
+    def _detect(self, gray):
+        corners = detect_marker(self._detector, gray, self._marker_id)
+        if corners is not None and self.edge_refinement:
+            refined = refine_corners_with_edges(gray, corners, self.marker_config.cells)
+            if refined is not None:
+                return refined
+        return corners
+
+    def _capture(self, context, discrete_state):
+        t = context.get_time()
+        counts = discrete_state.get_mutable_vector(self._count_index).get_mutable_value()
+        track = discrete_state.get_mutable_vector(self._track_index).get_mutable_value()
+        frame = int(counts[_COUNT_FRAMES])
+        counts[_COUNT_FRAMES] += 1
+        pose = None
+        if self.faults.frame_lost(frame, t):
+            counts[_COUNT_LOST] += 1
+        else:
+            t0 = time.perf_counter()
+            rgba = self._image_port.Eval(context).data
+            render = time.perf_counter() - t0
+            pose, centre, detect, estimate = self.measure(rgba, track)
+            self._record_time(render, detect, estimate)
+            if pose is None:
+                track[0] = 0.0
+            else:
+                counts[_COUNT_DETECTED] += 1
+                pose[2] = track[3] + float(wrap_angle(pose[2] - track[3]))
+                track[:] = (1.0, centre[0], centre[1], pose[2])
+        fifo = discrete_state.get_mutable_vector(self._fifo_index).get_mutable_value()
+        entry = fifo[(frame % self._fifo_capacity) * _ENTRY:][:_ENTRY]
+        entry[0] = t
+        if pose is None:
+            entry[1:4] = np.nan
+            entry[4] = 0.0
+        else:
+            entry[1:4] = pose
+            entry[4] = 1.0
+
+    def _release(self, context, discrete_state):
+        due = context.get_time() - self.latency_s + self._time_tol
+        fifo = discrete_state.get_vector(self._fifo_index).get_value().reshape(-1, _ENTRY)
+        stamp = discrete_state.get_mutable_vector(self._timestamp_index).get_mutable_value()
+        best = -1
+        for k in range(self._fifo_capacity):
+            tk = fifo[k, 0]
+            if stamp[0] < tk <= due and (best < 0 or tk > fifo[best, 0]):
+                best = k
+        if best < 0:
+            return
+        stamp[0] = fifo[best, 0]
+        valid = discrete_state.get_mutable_vector(self._valid_index).get_mutable_value()
+        if fifo[best, 4] > 0.5:
+            discrete_state.get_mutable_vector(self._pose_index).SetFromVector(fifo[best, 1:4])
+            valid[0] = 1.0
+        else:
+            valid[0] = 0.0
+
+    def _on_capture(self, context, discrete_state):
+        self._capture(context, discrete_state)
+        return EventStatus.Succeeded()
+
+    def _on_release(self, context, discrete_state):
+        self._release(context, discrete_state)
+        return EventStatus.Succeeded()
+
+    def _on_capture_and_release(self, context, discrete_state):
+        self._capture(context, discrete_state)
+        self._release(context, discrete_state)
+        return EventStatus.Succeeded()
