@@ -63,8 +63,11 @@ def bench_closed_loop(name: str = "scenario1", repeats: int = 3) -> dict:
 
 
 def run_bench(duration_s: float = 20.0, repeats: int = 3) -> dict:
+    from vision.camera_loop import benchmark_camera
+
     return {"plant": bench_plant(duration_s, repeats),
-            "closed_loop": bench_closed_loop("scenario1", repeats)}
+            "closed_loop": bench_closed_loop("scenario1", repeats),
+            "camera": benchmark_camera(2.0)}
 
 
 def main(args) -> int:

@@ -44,7 +44,6 @@ def _cmd_simulate(args) -> int:
 
 
 def _cmd_diagnose(args) -> int:
-    import dataclasses
     import math
 
     from tqdm import tqdm

@@ -3,7 +3,6 @@ residual generator, and the supervisor that asks for a second motion."""
 
 import dataclasses
 import math
-import time
 
 import numpy as np
 from pydrake.systems.framework import DiagramBuilder

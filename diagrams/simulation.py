@@ -5,6 +5,8 @@ import dataclasses
 from pydrake.systems.analysis import Simulator
 from tqdm import tqdm
 
+from systems.validation import check_fields
+
 
 @dataclasses.dataclass
 class IntegrationConfig:
@@ -23,11 +25,9 @@ class IntegrationConfig:
     max_step_s: float = 0.1
 
     def validate(self) -> "IntegrationConfig":
-        for name in ("integrator_accuracy", "witness_accuracy", "max_step_s"):
-            value = getattr(self, name)
-            if not (0 < value < 1):
-                raise ValueError(f"integration.{name} = {value!r} is invalid: "
-                                 "must be in (0, 1)")
+        check_fields(self, "integration.", ("integrator_accuracy",
+                                            "witness_accuracy", "max_step_s"),
+                     "in (0, 1)", lambda v: 0 < v < 1)
         return self
 
 

@@ -13,12 +13,12 @@ decelerates back to rest.
 """
 
 import dataclasses
-import math
 
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from systems.mecanum_model import MecanumModel
+from systems.validation import check_fields
 
 DIRECTIONS = {"1a": (1.0, 0.0), "1b": (-1.0, 0.0),
               "2a": (0.0, 1.0), "2b": (0.0, -1.0)}
@@ -39,14 +39,8 @@ class MotionConfig:
     rest_s: float = 1.0
 
     def validate(self) -> "MotionConfig":
-        for field in ("speed_mps", "ramp_s", "cruise_s"):
-            value = getattr(self, field)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"motion.{field} = {value!r} is invalid: "
-                                 "must be > 0")
-        if not (math.isfinite(self.rest_s) and self.rest_s >= 0):
-            raise ValueError(f"motion.rest_s = {self.rest_s!r} is invalid: "
-                             "must be >= 0")
+        check_fields(self, "motion.", ("speed_mps", "ramp_s", "cruise_s"))
+        check_fields(self, "motion.", ("rest_s",), ">= 0", lambda v: v >= 0)
         return self
 
     @property

@@ -19,6 +19,7 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from systems.mecanum_model import MecanumModel
+from systems.validation import check_fields
 
 #: The hypotheses: tuples of faulty wheel numbers (1-based).
 HYPOTHESES = ((),) + tuple((w,) for w in range(1, 5)) + tuple(
@@ -46,16 +47,13 @@ class BankConfig:
     heading_sigma_rad: float = math.radians(0.3)
 
     def validate(self) -> "BankConfig":
-        for field in ("acceleration_sigma", "yaw_acceleration_sigma",
-                      "decision_margin", "ambiguity_margin",
-                      "position_sigma_m", "heading_sigma_rad"):
-            value = getattr(self, field)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"bank.{field} = {value!r} is invalid: "
-                                 "must be > 0")
-        if not 0 < self.forgetting <= 1:
-            raise ValueError(f"bank.forgetting = {self.forgetting!r} is "
-                             "invalid: must be in (0, 1]")
+        check_fields(self, "bank.", ("acceleration_sigma",
+                                     "yaw_acceleration_sigma",
+                                     "decision_margin", "ambiguity_margin",
+                                     "motion_decision_s", "position_sigma_m",
+                                     "heading_sigma_rad"))
+        check_fields(self, "bank.", ("forgetting",), "in (0, 1]",
+                     lambda v: 0 < v <= 1)
         return self
 
 
@@ -86,7 +84,7 @@ class _Filter:
         k1 = f(s)
         k2 = f(s + 0.5 * dt * k1)
         s_new = s + dt * k2
-        th, (ux, uy, w) = s[2], s[3:]
+        th, ux, uy = s[2], s[3], s[4]
         c, si = math.cos(th), math.sin(th)
         A = np.zeros((6, 6))
         A[0, 2], A[0, 3], A[0, 4] = -si * ux - c * uy, c, -si

@@ -35,6 +35,7 @@ from pydrake.systems.framework import LeafSystem
 
 from systems.mecanum_model import MecanumModel
 from systems.navigation_function import NavigationFunction, Workspace, wrap_angle
+from systems.validation import check_fields
 
 
 @dataclasses.dataclass
@@ -45,11 +46,7 @@ class GainSet:
     K: float
 
     def validate(self, name: str) -> "GainSet":
-        for field in ("k", "k_nf", "K"):
-            value = getattr(self, field)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name}.{field} = {value!r} is invalid: "
-                                 "must be > 0")
+        check_fields(self, f"{name}.", ("k", "k_nf", "K"))
         return self
 
 
@@ -89,11 +86,8 @@ class ControllerConfig:
         self.nominal.validate("controller.nominal")
         self.one_fault.validate("controller.one_fault")
         self.two_faults.validate("controller.two_faults")
-        for field in ("period_s", "max_speed_mps", "heading_kp", "heading_kd"):
-            value = getattr(self, field)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"controller.{field} = {value!r} is invalid: "
-                                 "must be > 0")
+        check_fields(self, "controller.", ("period_s", "max_speed_mps",
+                                           "heading_kp", "heading_kd"))
         return self
 
 

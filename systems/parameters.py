@@ -25,6 +25,8 @@ import typing
 
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
+from systems.validation import check
+
 #: Wheel order used everywhere: 1 front-left, 2 front-right, 3 rear-left,
 #: 4 rear-right (0-based indices 0..3 in code).
 WHEEL_NAMES = ("front_left", "front_right", "rear_left", "rear_right")
@@ -111,13 +113,13 @@ class YoubotParameters:
                     "roller_inertia_kgm2", "mu_static", "gravity_mps2",
                     "torque_limit_Nm")
         for name in positive:
-            _require(name, getattr(self, name), "> 0", lambda v: v > 0)
+            check(name, getattr(self, name), "> 0", lambda v: v > 0)
         if self.mu_kinetic is not None:
-            _require("mu_kinetic", self.mu_kinetic, "in (0, mu_static]",
+            check("mu_kinetic", self.mu_kinetic, "in (0, mu_static]",
                      lambda v: 0 < v <= self.mu_static)
-        _require("wheel_damping_Nms", self.wheel_damping_Nms, ">= 0",
+        check("wheel_damping_Nms", self.wheel_damping_Nms, ">= 0",
                  lambda v: v >= 0)
-        _require("robot_radius_m", self.robot_radius_m, ">= 0",
+        check("robot_radius_m", self.robot_radius_m, ">= 0",
                  lambda v: v >= 0)
         self._validate_layout()
         return self
@@ -130,7 +132,7 @@ class YoubotParameters:
                 f"front-left, front-right, rear-left, rear-right); got {p}")
         for row in p:
             for v in row:
-                _require("wheel_positions_m", v, "finite", math.isfinite)
+                check("wheel_positions_m", v, "finite", math.isfinite)
         a, b = p[0]
         expected = [[a, b], [a, -b], [-a, b], [-a, -b]]
         if not (a > 0 and b > 0) or any(
@@ -145,17 +147,8 @@ class YoubotParameters:
             raise ValueError(
                 f"roller_angles_deg must have 4 entries; got {psi}")
         for v in psi:
-            _require("roller_angles_deg", v, "in (-90, 90) degrees",
+            check("roller_angles_deg", v, "in (-90, 90) degrees",
                      lambda x: -90.0 < x < 90.0)
-
-
-def _require(name, value, allowed, predicate):
-    try:
-        ok = predicate(value) and math.isfinite(value)
-    except TypeError:
-        ok = False
-    if not ok:
-        raise ValueError(f"{name} = {value!r} is invalid: must be {allowed}")
 
 
 def parameters_from_yaml(data: str) -> YoubotParameters:

@@ -18,6 +18,7 @@ from pydrake.systems.framework import LeafSystem
 
 from systems.mecanum_model import MecanumModel
 from systems import structural_analysis as sa
+from systems.validation import check_fields
 
 
 @dataclasses.dataclass
@@ -29,14 +30,9 @@ class PoseNoiseConfig:
     seed: int = 0
 
     def validate(self) -> "PoseNoiseConfig":
-        if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
-            raise ValueError(f"noise.rate_hz = {self.rate_hz!r} is invalid: "
-                             "must be > 0")
-        for field in ("position_sigma_m", "heading_sigma_rad"):
-            value = getattr(self, field)
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"noise.{field} = {value!r} is invalid: "
-                                 "must be >= 0")
+        check_fields(self, "noise.", ("rate_hz",))
+        check_fields(self, "noise.", ("position_sigma_m", "heading_sigma_rad"),
+                     ">= 0", lambda v: v >= 0)
         return self
 
 
@@ -99,16 +95,13 @@ class ResidualConfig:
     detection_fraction: float = 0.6
 
     def validate(self) -> "ResidualConfig":
-        for field in ("position_threshold_m", "heading_threshold_rad"):
-            value = getattr(self, field)
-            if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"residuals.{field} = {value!r} is invalid: "
-                                 "must be > 0")
-        if not 0 < self.detection_fraction <= 1:
-            raise ValueError("residuals.detection_fraction must be in (0, 1]")
-        for field in ("persistence_samples", "start_samples"):
-            if getattr(self, field) < 1:
-                raise ValueError(f"residuals.{field} must be >= 1")
+        check_fields(self, "residuals.", ("position_threshold_m",
+                                          "heading_threshold_rad"))
+        check_fields(self, "residuals.", ("detection_fraction",), "in (0, 1]",
+                     lambda v: 0 < v <= 1)
+        check_fields(self, "residuals.", ("persistence_samples",
+                                          "start_samples"), ">= 1",
+                     lambda v: v >= 1)
         return self
 
     @property

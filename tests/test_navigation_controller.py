@@ -44,6 +44,17 @@ def J_I(theta):
     return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
 
 
+def desired_velocity(nf, gains, pose, v, h=1e-6):
+    """u_d = -k_NF J_I^T grad phi and, independently of the controller, its
+    rate along the motion by central differences."""
+    q_dot = J_I(pose[2]) @ v
+
+    def u_d_at(s):
+        q = pose + s * q_dot
+        return -gains.k_nf * J_I(q[2]).T @ nf.gradient(q)
+    return u_d_at(0.0), (u_d_at(h) - u_d_at(-h)) / (2 * h)
+
+
 @pytest.mark.parametrize("faulty", [(), (0,), (1,), (2,), (3,)])
 def test_lyapunov_derivative_in_roll_mode(rng, faulty):
     # L = phi + |V - u_d|^2 / 2 must decrease as
@@ -56,15 +67,8 @@ def test_lyapunov_derivative_in_roll_mode(rng, faulty):
         assert np.all(tau[list(faulty)] == 0)
         v_dot = MODEL.roll_mode_acceleration(v, tau)
         grad = nf.gradient(pose)
-        u_d = -gains.k_nf * J_I(pose[2]).T @ grad
-        # u_d_dot by central differences along the motion
-        h = 1e-6
+        u_d, u_d_dot = desired_velocity(nf, gains, pose, v)
         q_dot = J_I(pose[2]) @ v
-
-        def u_d_at(s):
-            q = pose + s * q_dot
-            return -gains.k_nf * J_I(q[2]).T @ nf.gradient(q)
-        u_d_dot = (u_d_at(h) - u_d_at(-h)) / (2 * h)
         e = v - u_d
         L_dot = grad @ q_dot + e @ (v_dot - u_d_dot)
         expected = (-gains.k_nf * np.sum((J_I(pose[2]).T @ grad) ** 2)
@@ -83,16 +87,8 @@ def test_adjacent_pairs_track_the_position_acceleration(rng, pair):
         tau = ctrl.compute_torques(pose, v, pair)
         assert np.all(tau[list(pair)] == 0)
         v_dot = MODEL.roll_mode_acceleration(v, tau)
-        grad = nf.gradient(pose)
-        assert grad[2] == 0.0  # position only
-        u_d = -gains.k_nf * J_I(pose[2]).T @ grad
-        h = 1e-6
-        q_dot = J_I(pose[2]) @ v
-
-        def u_d_at(s):
-            q = pose + s * q_dot
-            return -gains.k_nf * J_I(q[2]).T @ nf.gradient(q)
-        u_d_dot = (u_d_at(h) - u_d_at(-h)) / (2 * h)
+        assert nf.gradient(pose)[2] == 0.0  # position only
+        u_d, u_d_dot = desired_velocity(nf, gains, pose, v)
         wanted = u_d_dot + u_d / gains.k_nf - gains.K * (v - u_d)
         np.testing.assert_allclose(v_dot[:2], wanted[:2], rtol=1e-5, atol=1e-8)
 

@@ -8,7 +8,6 @@ the thesis geometry, and the facts recorded in /work/shared/NOTES.md.
 from __future__ import annotations
 
 import math
-import re
 import sys
 import time
 from pathlib import Path
