@@ -47,16 +47,23 @@ def bench_plant(duration_s: float = 20.0, repeats: int = 3,
     return best
 
 
-def bench_closed_loop(name: str = "scenario1", repeats: int = 3) -> dict:
+def bench_closed_loop(name: str = "scenario1", repeats: int = 3,
+                      camera: bool = False, duration_s: float | None = None
+                      ) -> dict:
     """Closed-loop real-time factor of a shipped scenario (best of
-    `repeats`), logging included as `mecanum-ftc simulate` runs it."""
+    `repeats`), logging included as `mecanum-ftc simulate` runs it; with
+    `camera`, pose feedback through the rendered marker camera."""
     from diagrams.closed_loop import simulate_scenario
     from diagrams.scenario import load_scenario
 
     scenario = load_scenario(name)
+    scenario.camera.enabled = camera
+    if duration_s is not None:
+        scenario.duration_s = duration_s
     best = min((simulate_scenario(scenario) for _ in range(repeats)),
                key=lambda run: run.wall_time_s)
-    return {"scenario": name, "sim_time_s": scenario.duration_s,
+    return {"scenario": name, "camera": camera,
+            "sim_time_s": scenario.duration_s,
             "wall_time_s": round(best.wall_time_s, 4),
             "realtime_factor": round(scenario.duration_s / best.wall_time_s, 1),
             "mode_switches": best.mode_switches}
@@ -67,7 +74,9 @@ def run_bench(duration_s: float = 20.0, repeats: int = 3) -> dict:
 
     return {"plant": bench_plant(duration_s, repeats),
             "closed_loop": bench_closed_loop("scenario1", repeats),
-            "camera": benchmark_camera(2.0)}
+            "camera": benchmark_camera(2.0),
+            "closed_loop_camera": bench_closed_loop("scenario1", 1, camera=True,
+                                                    duration_s=10.0)}
 
 
 def main(args) -> int:

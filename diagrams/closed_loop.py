@@ -34,6 +34,8 @@ class ClosedLoop:
     actuators: WheelActuators
     fault_state_system: object
     loggers: dict
+    #: vision.camera_loop.MarkerCameraHandles when the camera closes the loop.
+    camera: object = None
 
 
 def build_closed_loop(scenario: ScenarioConfig, fault_state_source=None
@@ -65,9 +67,20 @@ def build_closed_loop(scenario: ScenarioConfig, fault_state_source=None
                     actuators.GetInputPort("torque_command"))
     builder.Connect(actuators.GetOutputPort("wheel_torques"),
                     plant.GetInputPort("wheel_torques"))
-    builder.Connect(plant.GetOutputPort("pose"), controller.GetInputPort("pose"))
-    builder.Connect(plant.GetOutputPort("body_velocity"),
-                    controller.GetInputPort("body_velocity"))
+    camera = None
+    if scenario.camera.enabled:
+        camera = _add_camera(builder, plant, scenario)
+        builder.Connect(camera.velocity_filter.GetOutputPort("pose"),
+                        controller.GetInputPort("pose"))
+        builder.Connect(camera.velocity_filter.GetOutputPort("body_velocity"),
+                        controller.GetInputPort("body_velocity"))
+    else:
+        builder.Connect(plant.GetOutputPort("pose"),
+                        controller.GetInputPort("pose"))
+        builder.Connect(plant.GetOutputPort("body_velocity"),
+                        controller.GetInputPort("body_velocity"))
+    if fault_state_source is None and scenario.diagnosis == "bank":
+        fault_state_source = hypothesis_bank_source(camera=camera)
     if fault_state_source is None:
         oracle = builder.AddNamedSystem("fault_oracle", FaultOracle(
             scenario.faults.wheels, scenario.faults.time_s,
@@ -87,29 +100,66 @@ def build_closed_loop(scenario: ScenarioConfig, fault_state_source=None
     loggers["commanded_torques"] = LogVectorOutput(
         controller.GetOutputPort("wheel_torques"), builder, period)
     loggers["fault_state"] = LogVectorOutput(fault_port, builder, period)
+    if camera is not None:
+        for name in ("pose", "valid", "timestamp"):
+            loggers[f"camera_{name}"] = LogVectorOutput(
+                camera.estimator.GetOutputPort(name), builder, period)
     return ClosedLoop(builder.Build(), plant, controller, injector, actuators,
-                      fault_system, loggers)
+                      fault_system, loggers, camera)
 
 
-def hypothesis_bank_source(noise=None, bank=None):
-    """A fault_state_source: a noisy pose sensor and the hypothesis bank,
-    fed with the controller's commanded torques; the bank's isolated fault
-    set drives the controller's gain schedule."""
+def _add_camera(builder, plant, scenario):
+    """Scene, ceiling camera, marker pose estimator and velocity filter
+    after the plant's pose: nothing downstream reads the ground truth."""
+    from vision.camera_loop import add_marker_camera
+    from vision.estimator import DetectionFaults
+
+    cam = scenario.camera
+    ws = scenario.workspace
+    return add_marker_camera(
+        builder, plant.GetOutputPort("pose"), latency_s=cam.latency_s,
+        faults=DetectionFaults(
+            drop_probability=cam.frame_drop_probability,
+            occlusions=tuple(tuple(o) for o in cam.occlusions), seed=cam.seed),
+        initial_pose=tuple(scenario.start), wall_radius_m=ws.radius,
+        obstacles=tuple((o.center[0], o.center[1], o.radius)
+                        for o in ws.obstacles))
+
+
+def hypothesis_bank_source(noise=None, bank=None, camera=None):
+    """A fault_state_source: the hypothesis bank, fed with the controller's
+    commanded torques and measured poses; its isolated fault set drives the
+    controller's gain schedule. The poses come from `camera` (the marker
+    estimator's pose and validity) or, without one, from a NoisyPoseSensor
+    with `noise`."""
     from systems.hypothesis_bank import BankConfig, HypothesisBank
     from systems.residuals import NoisyPoseSensor, PoseNoiseConfig
 
     noise = noise or PoseNoiseConfig()
 
     def source(builder, plant, controller):
-        sensor = builder.AddNamedSystem("pose_sensor", NoisyPoseSensor(noise))
-        builder.Connect(plant.GetOutputPort("pose"), sensor.get_input_port())
-        config = dataclasses.replace(
-            bank or BankConfig(), position_sigma_m=noise.position_sigma_m,
-            heading_sigma_rad=noise.heading_sigma_rad)
+        if camera is None:
+            sensor = builder.AddNamedSystem("pose_sensor",
+                                            NoisyPoseSensor(noise))
+            builder.Connect(plant.GetOutputPort("pose"),
+                            sensor.get_input_port())
+            pose_port, valid_port = sensor.get_output_port(), None
+            period, sigmas = sensor.period_s, (noise.position_sigma_m,
+                                               noise.heading_sigma_rad)
+        else:
+            pose_port = camera.estimator.GetOutputPort("pose")
+            valid_port = camera.estimator.GetOutputPort("valid")
+            # The plane fit's error is about 0.2 mm and 0.1 degree; the bank
+            # assumes a little more.
+            period, sigmas = camera.estimator.period_s, (0.001, 0.003)
+        config = dataclasses.replace(bank or BankConfig(),
+                                     position_sigma_m=sigmas[0],
+                                     heading_sigma_rad=sigmas[1])
         isolator = builder.AddNamedSystem("hypothesis_bank", HypothesisBank(
-            plant.model, sensor.period_s, config))
-        builder.Connect(sensor.get_output_port(),
-                        isolator.GetInputPort("measured_pose"))
+            plant.model, period, config))
+        builder.Connect(pose_port, isolator.GetInputPort("measured_pose"))
+        if valid_port is not None:
+            builder.Connect(valid_port, isolator.GetInputPort("valid"))
         builder.Connect(controller.GetOutputPort("wheel_torques"),
                         isolator.GetInputPort("commanded_torques"))
         return isolator.GetOutputPort("fault_state")
@@ -200,6 +250,44 @@ def summarize_scenario(run: ScenarioRun) -> dict:
         "faults": {"wheels": list(sc.faults.wheels),
                    "time_s": sc.faults.time_s,
                    "oracle_delay_s": sc.faults.oracle_delay_s},
+        "diagnosis": _diagnosis_summary(run),
+        **(_camera_summary(run) if run.loop.camera is not None else {}),
+    }
+
+
+def _diagnosis_summary(run: ScenarioRun) -> dict:
+    fault_state = run["fault_state"]
+    raised = np.flatnonzero(fault_state.any(axis=1))
+    return {
+        "source": run.scenario.diagnosis,
+        "isolated_wheels": [int(i) + 1 for i in np.flatnonzero(
+            fault_state[-1] > 0.5)],
+        "isolation_time_s": float(run.time[raised[0]]) if raised.size else None,
+    }
+
+
+def _camera_summary(run: ScenarioRun) -> dict:
+    """Estimate errors: each valid camera pose against the true pose at its
+    image time stamp (interpolated in the log)."""
+    valid = run["camera_valid"][:, 0] > 0.5
+    stamp = run["camera_timestamp"][valid, 0]
+    estimate = run["camera_pose"][valid]
+    true = run["pose"]
+    heading = np.unwrap(true[:, 2])
+    truth = np.stack([np.interp(stamp, run.time, true[:, 0]),
+                      np.interp(stamp, run.time, true[:, 1]),
+                      np.interp(stamp, run.time, heading)], axis=1)
+    position = np.hypot(*(estimate[:, :2] - truth[:, :2]).T)
+    angle = np.abs(np.remainder(estimate[:, 2] - truth[:, 2] + np.pi,
+                                2 * np.pi) - np.pi)
+    counts = run.loop.camera.estimator.timing_summary()
+    return {
+        "pose_error_rms_m": float(np.sqrt(np.mean(position ** 2))),
+        "pose_error_max_m": float(position.max()),
+        "heading_error_rms_rad": float(np.sqrt(np.mean(angle ** 2))),
+        "heading_error_max_rad": float(angle.max()),
+        "marker_detection_rate": float(valid.mean()),
+        "camera_frame_ms_median": counts.get("total_ms_median"),
     }
 
 

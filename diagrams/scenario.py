@@ -52,6 +52,34 @@ class FaultConfig:
 
 
 @dataclasses.dataclass
+class CameraLoopConfig:
+    """The experimental loop of thesis figure 5-27: pose feedback from the
+    ceiling camera and its ArUco marker instead of the ground truth."""
+    enabled: bool = False
+    #: Delay from the image to the pose estimate [s].
+    latency_s: float = 0.0
+    #: Probability that a frame is lost.
+    frame_drop_probability: float = 0.0
+    #: Intervals [t0, t1] [s] in which the marker is hidden.
+    occlusions: typing.List[typing.List[float]] = dataclasses.field(
+        default_factory=list)
+    seed: int = 0
+
+    def validate(self, name: str) -> "CameraLoopConfig":
+        if not (math.isfinite(self.latency_s) and self.latency_s >= 0):
+            raise ValueError(f"{name}: camera.latency_s must be >= 0; got "
+                             f"{self.latency_s}")
+        if not 0 <= self.frame_drop_probability < 1:
+            raise ValueError(f"{name}: camera.frame_drop_probability must be "
+                             f"in [0, 1); got {self.frame_drop_probability}")
+        for interval in self.occlusions:
+            if len(interval) != 2 or not interval[0] < interval[1]:
+                raise ValueError(f"{name}: camera.occlusions must be [t0, t1] "
+                                 f"pairs with t0 < t1; got {interval}")
+        return self
+
+
+@dataclasses.dataclass
 class ScenarioConfig:
     name: str = "scenario"
     description: str = ""
@@ -70,6 +98,12 @@ class ScenarioConfig:
     faults: FaultConfig = dataclasses.field(default_factory=FaultConfig)
     controller: ControllerConfig = dataclasses.field(
         default_factory=ControllerConfig)
+    #: Where the controller's fault_state comes from: "oracle" (the injected
+    #: truth after faults.oracle_delay_s) or "bank" (the hypothesis bank on
+    #: the measured poses).
+    diagnosis: str = "oracle"
+    camera: CameraLoopConfig = dataclasses.field(
+        default_factory=CameraLoopConfig)
     #: Time constant of the wheel actuators' torque response [s].
     actuator_time_constant_s: float = 0.005
     integration: IntegrationConfig = dataclasses.field(
@@ -105,6 +139,10 @@ class ScenarioConfig:
             raise ValueError(f"{self.name}: two faulty wheels leave two torques "
                              "for three degrees of freedom: set "
                              "control_heading: false")
+        if self.diagnosis not in ("oracle", "bank"):
+            raise ValueError(f"{self.name}: diagnosis must be 'oracle' or "
+                             f"'bank'; got {self.diagnosis!r}")
+        self.camera.validate(self.name)
         self.robot.validate()
         self.controller.validate()
         self.integration.validate()

@@ -105,6 +105,7 @@ class HypothesisBank(LeafSystem):
         - measured_pose
         - commanded_torques
         - motion_index
+        - valid
         output_ports:
         - fault_state
         - log_likelihoods
@@ -114,6 +115,8 @@ class HypothesisBank(LeafSystem):
 
     - ``commanded_torques`` (4): what the controller asks of the wheels
       (before any fault).
+    - ``valid`` (1, optional): 0 when the pose measurement is stale (the
+      camera lost the marker): the filters then only predict.
     - ``motion_index`` (1, optional): the diagnostic motion running; with
       it, ``request_motion`` rises when a motion has run
       `motion_decision_s` without a decision (not even "no fault").
@@ -151,6 +154,7 @@ class HypothesisBank(LeafSystem):
         self._pose = self.DeclareVectorInputPort("measured_pose", 3)
         self._tau = self.DeclareVectorInputPort("commanded_torques", 4)
         self._motion = self.DeclareVectorInputPort("motion_index", 1)
+        self._valid = self.DeclareVectorInputPort("valid", 1)
         # Layout: per hypothesis state (6) and covariance (36), then the
         # log-likelihoods (n), the decision (4), decided flag, motion index,
         # initialized flag, the torques read at the last two updates (8),
@@ -242,11 +246,17 @@ class HypothesisBank(LeafSystem):
         c = self._config
         L = s[self._L]
         H = np.hstack([np.eye(3), np.zeros((3, 3))])
+        measured = (not self._valid.HasValue(context)
+                    or self._valid.Eval(context)[0] > 0.5)
         for k, flt in enumerate(self._filters):
             base = 42 * k
             x = s[base:base + 6]
             P = s[base + 6:base + 42].reshape(6, 6)
             x, P = flt.predict(x, P, tau, self._period)
+            if not measured:
+                s[base:base + 6] = x
+                s[base + 6:base + 42] = P.ravel()
+                continue
             nu = pose - x[:3]
             nu[2] = math.remainder(nu[2], 2 * math.pi)
             S = P[:3, :3] + self.R
