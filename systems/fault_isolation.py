@@ -50,7 +50,6 @@ THESIS_TABLE_3_2 = {
 
 #: Index of the cross-track body residual for each direction.
 CROSS_TRACK = {"1a": 1, "1b": 1, "2a": 0, "2b": 0}
-ALONG_TRACK = {"1a": 0, "1b": 0, "2a": 1, "2b": 1}
 
 
 def signature(direction: str, flags) -> tuple[int, int]:

@@ -284,9 +284,3 @@ class HypothesisBank(LeafSystem):
                 and t - s[self._START] >= c.motion_decision_s):
             s[self._REQUEST] = 1.0
         discrete_state.get_mutable_vector(self._state).SetFromVector(s)
-
-    def leader(self, context):
-        """(best hypothesis, its lead over the second best)."""
-        L = self._xd(context)[self._L]
-        order = np.argsort(L)[::-1]
-        return HYPOTHESES[order[0]], float(L[order[0]] - L[order[1]])

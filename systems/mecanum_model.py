@@ -270,10 +270,6 @@ class MecanumModel:
         """|F_i| = sqrt(f_ei^2 + f_ni^2) for each wheel (4)."""
         return np.hypot(f[SLIP_ROWS], f[ROLL_ROWS])
 
-    def all_mode_tuples(self):
-        return itertools.product((ROLL, SLIP_POSITIVE, SLIP_NEGATIVE),
-                                 repeat=NUM_WHEELS)
-
     def select_mode(self, q_dot, tau, previous_modes,
                     slip_speed_tolerance: float) -> ModeSelection:
         """Chooses the wheel modes that are consistent for all wheels at once.

@@ -293,11 +293,3 @@ class ResidualGenerator(LeafSystem):
         if s[26] == 0 and s[27] >= self._config.persistence_samples:
             s[26], s[28] = 1.0, t
         discrete_state.get_mutable_vector(self._state).SetFromVector(s)
-
-    def detection_time(self, context) -> float:
-        """When `detected` rose in the current motion (nan: not yet)."""
-        return float(context.get_discrete_state(self._state).value()[28])
-
-    def first_flag_times(self, context) -> np.ndarray:
-        """Time at which each flag rose in the current motion (nan: not)."""
-        return context.get_discrete_state(self._state).value()[20:23].copy()
