@@ -65,24 +65,10 @@ class _Filter:
         self.healthy = healthy
 
     def predict(self, s, P, tau, dt):
-        bank = self.bank
-        model = bank.model
-        tau_h = tau * self.healthy
-        force = model.A_m @ tau_h
-
-        def f(state):
-            th = state[2]
-            c, si = math.cos(th), math.sin(th)
-            v = state[3:]
-            out = np.empty(6)
-            out[0] = c * v[0] - si * v[1]
-            out[1] = si * v[0] + c * v[1]
-            out[2] = v[2]
-            out[3:] = bank.M_inv @ (force - bank.reduced_bias(v))
-            return out
-
-        k1 = f(s)
-        k2 = f(s + 0.5 * dt * k1)
+        model = self.bank.model
+        force = model.A_m @ (tau * self.healthy)
+        k1 = _rate(model, s, force)
+        k2 = _rate(model, s + 0.5 * dt * k1, force)
         s_new = s + dt * k2
         th, ux, uy = s[2], s[3], s[4]
         c, si = math.cos(th), math.sin(th)
@@ -90,9 +76,22 @@ class _Filter:
         A[0, 2], A[0, 3], A[0, 4] = -si * ux - c * uy, c, -si
         A[1, 2], A[1, 3], A[1, 4] = c * ux - si * uy, si, c
         A[2, 5] = 1.0
-        A[3:, 3:] = -bank.M_inv @ bank.bias_jacobian(s[3:])
+        A[3:, 3:] = -model.M_m_inv @ model.reduced_bias_jacobian(s[3:])
         F = np.eye(6) + dt * A
-        return s_new, F @ P @ F.T + bank.Q * dt
+        return s_new, F @ P @ F.T + self.bank.Q * dt
+
+
+def _rate(model: MecanumModel, state, force) -> np.ndarray:
+    """d/dt (x, y, theta, ux, uy, w) in roll mode under generalized force
+    A_m tau."""
+    c, si = math.cos(state[2]), math.sin(state[2])
+    v = state[3:]
+    out = np.empty(6)
+    out[0] = c * v[0] - si * v[1]
+    out[1] = si * v[0] + c * v[1]
+    out[2] = v[2]
+    out[3:] = model.M_m_inv @ (force - model.reduced_bias(v))
+    return out
 
 
 class HypothesisBank(LeafSystem):
@@ -137,10 +136,7 @@ class HypothesisBank(LeafSystem):
         self._config = (config or BankConfig()).validate()
         c = self._config
         self.model = model
-        self.M_inv = np.linalg.inv(model.M_m)
         self._period = period_s
-        self._damping = model.A_m @ np.diag(
-            np.full(4, model.params.wheel_damping_Nms)) @ model.A_m.T
         self.Q = np.diag([1e-10, 1e-10, 1e-10, c.acceleration_sigma ** 2,
                           c.acceleration_sigma ** 2,
                           c.yaw_acceleration_sigma ** 2])
@@ -194,20 +190,6 @@ class HypothesisBank(LeafSystem):
 
     def _xd(self, context):
         return context.get_discrete_state(self._state).value()
-
-    def reduced_bias(self, v):
-        m = self.model.params.total_mass_kg
-        return (np.array([-m * v[2] * v[1], m * v[2] * v[0], 0.0])
-                + self._damping @ v)
-
-    def bias_jacobian(self, v):
-        m = self.model.params.total_mass_kg
-        J = self._damping.copy()
-        J[0, 1] -= m * v[2]
-        J[0, 2] -= m * v[1]
-        J[1, 0] += m * v[2]
-        J[1, 2] += m * v[0]
-        return J
 
     def _calc_ambiguity(self, context, output):
         L = self._xd(context)[self._L]

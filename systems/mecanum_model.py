@@ -164,6 +164,9 @@ class MecanumModel:
         self.M_m = self.N.T @ self.M @ self.N
         self.A_m = self.N[WHEELS, :].T.copy()
         self.M_m_inv = np.linalg.inv(self.M_m)
+        # B_m(v) = -N^T Q0(N v, tau = 0): the body-frame Coriolis terms plus
+        # the axle damping reflected through the wheels, D_r A_m A_m^T v.
+        self._reduced_damping = p.wheel_damping_Nms * self.A_m @ self.A_m.T
         self.baumgarte_rate = baumgarte_rate
         self._modes = [ModeDynamics(self, mode_tuple(k), baumgarte_rate)
                        for k in range(NUM_MODES)]
@@ -220,9 +223,23 @@ class MecanumModel:
         return out
 
     def reduced_bias(self, v) -> np.ndarray:
-        """B_m(v) of (4.8): M_m v_dot = A_m tau - B_m(v) in roll mode."""
-        q_dot = self.N @ np.asarray(v, dtype=float)
-        return -self.N.T @ self.bias(q_dot, np.zeros(NUM_WHEELS))
+        """B_m(v) of (4.8): M_m v_dot = A_m tau - B_m(v) in roll mode.
+
+        Equal to -N^T Q0(N v, tau = 0): the first three rows of N are the
+        identity and the wheel rows are A_m^T."""
+        m = self.params.total_mass_kg
+        return (np.array([-m * v[2] * v[1], m * v[2] * v[0], 0.0])
+                + self._reduced_damping @ v)
+
+    def reduced_bias_jacobian(self, v) -> np.ndarray:
+        """d B_m / d v (3 x 3)."""
+        m = self.params.total_mass_kg
+        J = self._reduced_damping.copy()
+        J[0, 1] -= m * v[2]
+        J[0, 2] -= m * v[1]
+        J[1, 0] += m * v[2]
+        J[1, 2] += m * v[0]
+        return J
 
     def roll_mode_acceleration(self, v, tau) -> np.ndarray:
         """v_dot from the reduced roll-mode dynamics (4.9)."""

@@ -122,3 +122,19 @@ def test_mode_indexing_round_trips():
     assert sorted(mode_index(mode_tuple(k)) for k in range(NUM_MODES)) == list(
         range(NUM_MODES))
     assert mode_tuple(mode_index((1, -1, 0, 1))) == (1, -1, 0, 1)
+
+
+def test_reduced_bias_is_the_projected_full_bias_and_its_jacobian(model, rng):
+    # B_m(v) = -N^T Q0(N v, 0), and its Jacobian by central differences.
+    for _ in range(10):
+        v = rng.normal(size=3)
+        projected = -model.N.T @ model.bias(model.rolling_velocities(v),
+                                            np.zeros(4))
+        np.testing.assert_allclose(model.reduced_bias(v), projected,
+                                   atol=1e-12)
+        h = 1e-6
+        numeric = np.column_stack([
+            (model.reduced_bias(v + h * e) - model.reduced_bias(v - h * e))
+            / (2 * h) for e in np.eye(3)])
+        np.testing.assert_allclose(model.reduced_bias_jacobian(v), numeric,
+                                   atol=1e-6)
