@@ -170,9 +170,6 @@ def run_diagnosis(faulty_wheels, first_direction: str,
         fault = isolator.GetOutputPort("fault_state").Eval(iso_context)
         best = frozenset(int(i) + 1 for i in np.flatnonzero(fault))
         candidates = (best,) if best else ()
-    elif strategy == "tables" and decided and not any(
-            signals["flags"][:, :].ravel()):
-        candidates = ()
     when = isolator.decision_time(iso_context)
     isolation = (float(when) if candidates and len(candidates) == 1
                  and math.isfinite(when) else None)

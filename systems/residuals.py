@@ -154,6 +154,20 @@ def _constraint_functions(model: MecanumModel):
     }
 
 
+# Discrete state layout of ResidualGenerator.
+_MOTION, _SAMPLES = 0, 1                 # active motion, samples since start
+_ORIGIN_SUM = slice(2, 5)                # sum of the start-pose samples
+_INTEGRALS = slice(5, 8)                 # integrated nominal x, y, theta
+_RATES = slice(8, 11)                    # rates at the previous sample
+_RESIDUALS = slice(11, 14)               # r1, r2, r3 (world frame)
+_BODY_RESIDUALS = slice(14, 17)          # (r1, r2) in the start body frame, r3
+_FLAGS = slice(17, 20)                   # latched signs
+_COUNTS = slice(20, 23)                  # consecutive samples over threshold
+_DETECTED = slice(23, 24)
+_DETECTION_COUNT = 24
+_STATE_SIZE = 25
+
+
 class ResidualGenerator(LeafSystem):
     """Residuals r1, r2, r3 of (3.20)-(3.24) and their flags (3.25).
 
@@ -199,29 +213,17 @@ class ResidualGenerator(LeafSystem):
         self._pose = self.DeclareVectorInputPort("measured_pose", 3)
         self._speeds = self.DeclareVectorInputPort("commanded_wheel_speeds", 4)
         self._motion = self.DeclareVectorInputPort("motion_index", 1)
-        # Layout: motion (1), samples since start (1), start-pose sum (3),
-        # integrals (3), previous rates (3), residuals (3), flags (3),
-        # counts over threshold (3), first flag time (3), body residuals (3),
-        # detected, count over the detection threshold, detection time.
         self._state = self.DeclareDiscreteState(np.concatenate(
-            [[-1.0], np.zeros(28)]))
+            [[-1.0], np.zeros(_STATE_SIZE - 1)]))
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
-        self.DeclareVectorOutputPort(
-            "residuals", 3, lambda c, o: o.SetFromVector(
-                c.get_discrete_state(self._state).value()[11:14]),
-            prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareVectorOutputPort(
-            "body_residuals", 3, lambda c, o: o.SetFromVector(
-                c.get_discrete_state(self._state).value()[23:26]),
-            prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareVectorOutputPort(
-            "flags", 3, lambda c, o: o.SetFromVector(
-                c.get_discrete_state(self._state).value()[14:17]),
-            prerequisites_of_calc={self.xd_ticket()})
-        self.DeclareVectorOutputPort(
-            "detected", 1, lambda c, o: o.SetFromVector(
-                c.get_discrete_state(self._state).value()[26:27]),
-            prerequisites_of_calc={self.xd_ticket()})
+        for name, part in (("residuals", _RESIDUALS),
+                           ("body_residuals", _BODY_RESIDUALS),
+                           ("flags", _FLAGS), ("detected", _DETECTED)):
+            self.DeclareVectorOutputPort(
+                name, part.stop - part.start,
+                lambda c, o, part=part: o.SetFromVector(
+                    c.get_discrete_state(self._state).value()[part]),
+                prerequisites_of_calc={self.xd_ticket()})
 
     def rates(self, theta, wheel_speeds) -> np.ndarray:
         """x_dot, y_dot, theta_dot by the structural computation sequences."""
@@ -239,57 +241,55 @@ class ResidualGenerator(LeafSystem):
         s = context.get_discrete_state(self._state).value().copy()
         motion = int(self._motion.Eval(context)[0])
         pose = self._pose.Eval(context)
-        if motion != int(s[0]):
+        if motion != int(s[_MOTION]):
             s[:] = 0.0
-            s[0] = motion
-            s[20:23] = math.nan
-            s[28] = math.nan
+            s[_MOTION] = motion
         if motion < 0:
             discrete_state.get_mutable_vector(self._state).SetFromVector(s)
             return
         # The measured pose read now was sampled one period ago (the sensor
         # and this system update together): compare it with the integral
         # up to then, and only then integrate on to now.
-        n = int(s[1])
+        n = int(s[_SAMPLES])
         start = self._config.start_samples
+        integral = s[_INTEGRALS]
         if n < start:
             # The start pose: the mean of the first samples, each moved back
             # by the nominal motion integrated so far (headings taken
             # relative to the first one, so that +-pi does not split them).
-            sample = pose - s[5:8]
+            sample = pose - integral
             if n > 0:
-                first = s[4] / n
+                first = s[_ORIGIN_SUM][2] / n
                 sample[2] = first + math.remainder(sample[2] - first,
                                                    2 * math.pi)
-            s[2:5] += sample
-        origin = s[2:5] / min(n + 1, start)
-        r = pose - origin - s[5:8]
+            s[_ORIGIN_SUM] += sample
+        origin = s[_ORIGIN_SUM] / min(n + 1, start)
+        r = pose - origin - integral
         r[2] = math.remainder(r[2], 2 * math.pi)
-        s[11:14] = r
+        s[_RESIDUALS] = r
         rates = self.rates(pose[2], self._speeds.Eval(context))
         if n > 0:
-            s[5:8] += 0.5 * self._period * (s[8:11] + rates)
+            s[_INTEGRALS] += 0.5 * self._period * (s[_RATES] + rates)
         else:
-            s[5:8] += self._period * rates
-        s[8:11] = rates
-        s[1] = n + 1
+            s[_INTEGRALS] += self._period * rates
+        s[_RATES] = rates
+        s[_SAMPLES] = n + 1
         c, si = math.cos(origin[2]), math.sin(origin[2])
         body = np.array([c * r[0] + si * r[1], -si * r[0] + c * r[1], r[2]])
-        s[23:26] = body
-        t = context.get_time()
-        for i in range(3):
-            if abs(body[i]) > self._thresholds[i]:
-                s[17 + i] += 1
-            else:
-                s[17 + i] = 0
-            if s[14 + i] == 0 and s[17 + i] >= self._config.persistence_samples:
-                s[14 + i] = math.copysign(1.0, body[i])
-                s[20 + i] = t
+        s[_BODY_RESIDUALS] = body
+        persistence = self._config.persistence_samples
+        over = np.abs(body) > self._thresholds
+        counts = np.where(over, s[_COUNTS] + 1, 0.0)
+        s[_COUNTS] = counts
+        flags = s[_FLAGS]
+        rising = (flags == 0) & (counts >= persistence)
+        flags[rising] = np.sign(body[rising])
+        s[_FLAGS] = flags
         if np.any(np.abs(body) > self._config.detection_fraction
                   * self._thresholds):
-            s[27] += 1
+            s[_DETECTION_COUNT] += 1
         else:
-            s[27] = 0
-        if s[26] == 0 and s[27] >= self._config.persistence_samples:
-            s[26], s[28] = 1.0, t
+            s[_DETECTION_COUNT] = 0
+        if s[_DETECTION_COUNT] >= persistence:
+            s[_DETECTED] = 1.0
         discrete_state.get_mutable_vector(self._state).SetFromVector(s)
