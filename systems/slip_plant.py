@@ -15,6 +15,7 @@ from pydrake.systems.framework import (
 )
 
 from systems.mecanum_model import (
+    NUM_MODES,
     NUM_VELOCITIES,
     NUM_WHEELS,
     ROLL,
@@ -189,6 +190,12 @@ class MecanumSlipPlant(LeafSystem):
                 WitnessFunctionDirection.kPositiveThenNonPositive,
                 lambda c, i=i: self._signed_slip(c, i),
                 UnrestrictedUpdateEvent(self._on_mode_event)))
+        # The active witnesses of each of the 81 modes, listed once (the
+        # simulator asks for them at every step).
+        self._witnesses_of_mode = [
+            [self._roll_witnesses[i] if m == ROLL else self._slip_witnesses[i]
+             for i, m in enumerate(self.model.mode_by_index(k).modes)]
+            for k in range(NUM_MODES)]
 
     # ------------------------------------------------------------ helpers
     @staticmethod
@@ -247,9 +254,7 @@ class MecanumSlipPlant(LeafSystem):
 
     # ------------------------------------------------------------ witnesses
     def DoGetWitnessFunctions(self, context):
-        modes = self._modes(context)
-        return [self._roll_witnesses[i] if modes[i] == ROLL
-                else self._slip_witnesses[i] for i in range(NUM_WHEELS)]
+        return self._witnesses_of_mode[self._mode_dynamics(context).index]
 
     def _friction_margin(self, context, i) -> float:
         f = self._solution.Eval(context)[_FORCES]
