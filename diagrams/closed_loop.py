@@ -54,7 +54,7 @@ def build_closed_loop(scenario: ScenarioConfig, fault_state_source=None
     controller = builder.AddNamedSystem(
         "controller", NavigationFunctionController(
             plant.model, scenario.workspace.build(), scenario.goal,
-            scenario.controller, control_heading=scenario.control_heading,
+            scenario.controller_config(), control_heading=scenario.control_heading,
             allow_blocked_passages=scenario.workspace.allow_blocked_passages))
     controller.check_start(scenario.start)
     injector = builder.AddNamedSystem("fault_injector", WheelFaultInjector(
@@ -69,7 +69,8 @@ def build_closed_loop(scenario: ScenarioConfig, fault_state_source=None
                     plant.GetInputPort("wheel_torques"))
     camera = None
     if scenario.camera.enabled:
-        camera = _add_camera(builder, plant, scenario)
+        camera = add_camera(builder, plant.GetOutputPort("pose"),
+                            scenario.camera, scenario.start, scenario.workspace)
         builder.Connect(camera.velocity_filter.GetOutputPort("pose"),
                         controller.GetInputPort("pose"))
         builder.Connect(camera.velocity_filter.GetOutputPort("body_velocity"),
@@ -108,22 +109,26 @@ def build_closed_loop(scenario: ScenarioConfig, fault_state_source=None
                       fault_system, loggers, camera)
 
 
-def _add_camera(builder, plant, scenario):
-    """Scene, ceiling camera, marker pose estimator and velocity filter
-    after the plant's pose: nothing downstream reads the ground truth."""
+def add_camera(builder, pose_port, camera, initial_pose, workspace=None,
+               velocity_filter=True):
+    """Scene, ceiling camera, marker pose estimator (and velocity filter)
+    after `pose_port` (the plant's true pose), set up by `camera`
+    (CameraLoopConfig): nothing downstream reads the ground truth.
+    `workspace` (WorkspaceConfig) adds its wall and obstacles to the
+    rendered scene. Returns vision.camera_loop.MarkerCameraHandles."""
     from vision.camera_loop import add_marker_camera
     from vision.estimator import DetectionFaults
 
-    cam = scenario.camera
-    ws = scenario.workspace
     return add_marker_camera(
-        builder, plant.GetOutputPort("pose"), latency_s=cam.latency_s,
+        builder, pose_port, latency_s=camera.latency_s,
         faults=DetectionFaults(
-            drop_probability=cam.frame_drop_probability,
-            occlusions=tuple(tuple(o) for o in cam.occlusions), seed=cam.seed),
-        initial_pose=tuple(scenario.start), wall_radius_m=ws.radius,
-        obstacles=tuple((o.center[0], o.center[1], o.radius)
-                        for o in ws.obstacles))
+            drop_probability=camera.frame_drop_probability,
+            occlusions=tuple(tuple(o) for o in camera.occlusions),
+            seed=camera.seed),
+        initial_pose=tuple(initial_pose), velocity_filter=velocity_filter,
+        wall_radius_m=None if workspace is None else workspace.radius,
+        obstacles=() if workspace is None else tuple(
+            (o.center[0], o.center[1], o.radius) for o in workspace.obstacles))
 
 
 def hypothesis_bank_source(noise=None, bank=None, camera=None):

@@ -1,5 +1,6 @@
-"""Diagnostic runs: motion controller -> faults -> plant -> noisy pose ->
-residual generator, and the supervisor that asks for a second motion."""
+"""Diagnostic runs: motion controller -> faults -> plant -> measured pose
+(noisy ground truth, or the ceiling camera's marker estimate) -> residual
+generator, and the supervisor that asks for a second motion."""
 
 import dataclasses
 import math
@@ -8,6 +9,7 @@ import numpy as np
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
+from diagrams.scenario import CameraLoopConfig
 from diagrams.simulation import IntegrationConfig, make_simulator
 from systems import fault_isolation as fi
 from systems.diagnostic_motion import DiagnosticMotionController, MotionConfig
@@ -29,7 +31,10 @@ class DiagnosisConfig:
     motion: MotionConfig = dataclasses.field(
         default_factory=lambda: MotionConfig(speed_mps=0.2, ramp_s=0.25,
                                              cruise_s=0.6, rest_s=0.5))
+    #: Pose measurements: `noise` on the true pose, or with camera.enabled
+    #: the marker estimate from the rendered ceiling camera (`noise` unused).
     noise: PoseNoiseConfig = dataclasses.field(default_factory=PoseNoiseConfig)
+    camera: CameraLoopConfig = dataclasses.field(default_factory=CameraLoopConfig)
     residuals: ResidualConfig = dataclasses.field(default_factory=ResidualConfig)
     bank: BankConfig = dataclasses.field(default_factory=BankConfig)
     integration: IntegrationConfig = dataclasses.field(
@@ -61,13 +66,19 @@ class DiagnosisRun:
 
 
 def build_diagnosis_diagram(config: DiagnosisConfig, directions, faulty_wheels,
-                            strategy: str | None = None):
-    """Motion controller -> fault injector -> actuators -> plant -> noisy
+                            strategy: str | None = None,
+                            start_pose=(0.0, 0.0, 0.0),
+                            fault_class: str = "any"):
+    """Motion controller -> fault injector -> actuators -> plant -> measured
     pose -> residual generator and hypothesis bank.
 
-    With `strategy` ("tables" or "bank") the diagram also holds that fault
-    isolator, and its ``request_motion`` decides whether the second motion
-    runs (the supervisor); without, the motions run back to back."""
+    The measured pose comes from a NoisyPoseSensor, or with
+    config.camera.enabled from the marker camera (rendered from the plant's
+    pose; `start_pose` seeds its estimator). With `strategy` ("tables" or
+    "bank") the diagram also holds that fault isolator, and its
+    ``request_motion`` decides whether the second motion runs (the
+    supervisor); without, the motions run back to back. `fault_class`
+    ("one", "two", "any") is what the table isolator assumes."""
     builder = DiagramBuilder()
     plant = builder.AddNamedSystem("plant", MecanumSlipPlant(config.robot))
     motion = builder.AddNamedSystem("diagnostic_motion",
@@ -77,28 +88,43 @@ def build_diagnosis_diagram(config: DiagnosisConfig, directions, faulty_wheels,
                                       WheelFaultInjector(faulty_wheels, 0.0))
     actuators = builder.AddNamedSystem("actuators", WheelActuators(
         config.robot.torque_limit_Nm, config.actuator_time_constant_s))
-    sensor = builder.AddNamedSystem("pose_sensor", NoisyPoseSensor(config.noise))
+    if config.camera.enabled:
+        from diagrams.closed_loop import add_camera
+        camera = add_camera(builder, plant.GetOutputPort("pose"), config.camera,
+                            start_pose, velocity_filter=False)
+        pose_port = camera.estimator.GetOutputPort("pose")
+        valid_port = camera.estimator.GetOutputPort("valid")
+        period = camera.estimator.period_s
+        # The estimator's error (about 0.2 mm, 0.1 degree), with margin.
+        sigmas = (0.001, 0.003)
+    else:
+        sensor = builder.AddNamedSystem("pose_sensor",
+                                        NoisyPoseSensor(config.noise))
+        builder.Connect(plant.GetOutputPort("pose"), sensor.get_input_port())
+        pose_port, valid_port = sensor.get_output_port(), None
+        period = sensor.period_s
+        sigmas = (max(config.noise.position_sigma_m, 1e-4),
+                  max(config.noise.heading_sigma_rad, 1e-4))
     residuals = builder.AddNamedSystem("residuals", ResidualGenerator(
-        plant.model, sensor.period_s, config.residuals))
+        plant.model, period, config.residuals))
     builder.Connect(motion.GetOutputPort("wheel_torques"),
                     injector.get_input_port())
     builder.Connect(injector.get_output_port(), actuators.get_input_port())
     builder.Connect(actuators.get_output_port(), plant.get_input_port())
-    builder.Connect(plant.GetOutputPort("pose"), sensor.get_input_port())
-    builder.Connect(sensor.get_output_port(),
-                    residuals.GetInputPort("measured_pose"))
+    builder.Connect(pose_port, residuals.GetInputPort("measured_pose"))
     builder.Connect(motion.GetOutputPort("commanded_wheel_speeds"),
                     residuals.GetInputPort("commanded_wheel_speeds"))
     builder.Connect(motion.GetOutputPort("motion_index"),
                     residuals.GetInputPort("motion_index"))
     decision_time = 2 * config.motion.ramp_s + config.motion.cruise_s
     bank_config = dataclasses.replace(
-        config.bank, position_sigma_m=max(config.noise.position_sigma_m, 1e-4),
-        heading_sigma_rad=max(config.noise.heading_sigma_rad, 1e-4),
+        config.bank, position_sigma_m=sigmas[0], heading_sigma_rad=sigmas[1],
         motion_decision_s=decision_time)
     bank = builder.AddNamedSystem("hypothesis_bank", HypothesisBank(
-        plant.model, sensor.period_s, bank_config))
-    builder.Connect(sensor.get_output_port(), bank.GetInputPort("measured_pose"))
+        plant.model, period, bank_config))
+    builder.Connect(pose_port, bank.GetInputPort("measured_pose"))
+    if valid_port is not None:
+        builder.Connect(valid_port, bank.GetInputPort("valid"))
     builder.Connect(motion.GetOutputPort("wheel_torques"),
                     bank.GetInputPort("commanded_torques"))
     builder.Connect(motion.GetOutputPort("motion_index"),
@@ -106,7 +132,7 @@ def build_diagnosis_diagram(config: DiagnosisConfig, directions, faulty_wheels,
     isolator = None
     if strategy == "tables":
         isolator = builder.AddNamedSystem("table_isolator", fi.TableIsolator(
-            directions[:2], decision_time, sensor.period_s))
+            directions[:2], decision_time, period, fault_class))
         builder.Connect(residuals.GetOutputPort("flags"),
                         isolator.GetInputPort("flags"))
         builder.Connect(motion.GetOutputPort("motion_index"),
@@ -119,10 +145,9 @@ def build_diagnosis_diagram(config: DiagnosisConfig, directions, faulty_wheels,
     if isolator is not None:
         builder.Connect(isolator.GetOutputPort("request_motion"),
                         motion.GetInputPort("motion_request"))
-    period = sensor.period_s
     ports = {
         "pose": plant.GetOutputPort("pose"),
-        "measured_pose": sensor.get_output_port(),
+        "measured_pose": pose_port,
         "residuals": residuals.GetOutputPort("residuals"),
         "body_residuals": residuals.GetOutputPort("body_residuals"),
         "flags": residuals.GetOutputPort("flags"),
@@ -141,17 +166,20 @@ def build_diagnosis_diagram(config: DiagnosisConfig, directions, faulty_wheels,
 def run_diagnosis(faulty_wheels, first_direction: str,
                   config: DiagnosisConfig | None = None,
                   start_pose=(0.0, 0.0, 0.0),
-                  strategy: str = "tables") -> DiagnosisRun:
+                  strategy: str = "tables",
+                  fault_class: str = "any") -> DiagnosisRun:
     """One diagnosis: motion 1 in `first_direction`; the isolator asks for
     the orthogonal motion 2 only when motion 1 leaves candidates open.
 
     `strategy` "tables": the thesis's Table 3-3 on the residual flags at the
-    end of each motion's ramp-cruise-ramp (`TableIsolator`). "bank": the
-    hypothesis bank, once a hypothesis leads every other by its margin."""
+    end of each motion's ramp-cruise-ramp (`TableIsolator`; `fault_class`
+    "one" uses Table 3-2, "two" keeps only pairs). "bank": the hypothesis
+    bank, once a hypothesis leads every other by its margin."""
     config = config or DiagnosisConfig()
     directions = (first_direction, fi.second_motion(first_direction))
     diagram, plant, residuals, bank, isolator, loggers = \
-        build_diagnosis_diagram(config, directions, faulty_wheels, strategy)
+        build_diagnosis_diagram(config, directions, faulty_wheels, strategy,
+                                start_pose, fault_class)
     simulator = make_simulator(diagram, config.integration)
     context = simulator.get_mutable_context()
     plant.SetPose(plant.GetMyMutableContextFromRoot(context), start_pose)

@@ -10,7 +10,7 @@ import typing
 from pydrake.common.yaml import yaml_load_typed
 
 from diagrams.simulation import IntegrationConfig
-from systems.navigation_controller import ControllerConfig
+from systems.navigation_controller import ControllerConfig, camera_gain_preset
 from systems.navigation_function import CircularObstacle, Workspace
 from systems.parameters import YoubotParameters
 
@@ -96,8 +96,10 @@ class ScenarioConfig:
     workspace: WorkspaceConfig = dataclasses.field(default_factory=WorkspaceConfig)
     robot: YoubotParameters = dataclasses.field(default_factory=YoubotParameters)
     faults: FaultConfig = dataclasses.field(default_factory=FaultConfig)
-    controller: ControllerConfig = dataclasses.field(
-        default_factory=ControllerConfig)
+    #: The gain schedule; unset: `ControllerConfig()` with ground-truth
+    #: feedback, `camera_gain_preset()` (lower velocity gain K) when
+    #: camera.enabled. See `controller_config()`.
+    controller: typing.Optional[ControllerConfig] = None
     #: Where the controller's fault_state comes from: "oracle" (the injected
     #: truth after faults.oracle_delay_s) or "bank" (the hypothesis bank on
     #: the measured poses).
@@ -144,9 +146,17 @@ class ScenarioConfig:
                              f"'bank'; got {self.diagnosis!r}")
         self.camera.validate(self.name)
         self.robot.validate()
-        self.controller.validate()
+        self.controller_config().validate()
         self.integration.validate()
         return self
+
+
+    def controller_config(self) -> ControllerConfig:
+        """The controller's gains: the scenario's own, or the default for its
+        pose feedback (ground truth or camera)."""
+        if self.controller is not None:
+            return self.controller
+        return camera_gain_preset() if self.camera.enabled else ControllerConfig()
 
 
 def load_scenario(path) -> ScenarioConfig:

@@ -66,16 +66,41 @@ def _cell(direction: str, key):
     return tuple(dict.fromkeys(s for sets in row for s in sets))
 
 
-def table_candidates(direction: str, flags, single_fault: bool = False):
+#: What the isolator may assume about the number of faulty wheels (thesis
+#: section 5.5 runs all three): "one" (Table 3-2), "two" (exactly two: the
+#: pairs of Table 3-3) or "any" (one or two: Table 3-3).
+FAULT_CLASSES = ("one", "two", "any")
+
+
+def table_candidates(direction: str, flags, single_fault: bool = False,
+                     fault_class: str | None = None):
     """Candidate fault sets of the thesis's table for one motion's flags;
-    () when no residual is active (no fault detected)."""
+    () when no residual is active (no fault detected). `fault_class` (see
+    FAULT_CLASSES; `single_fault` is the same as "one") restricts them."""
+    fault_class = _fault_class("one" if single_fault else fault_class or "any")
     if not any(flags):
         return ()
     key = signature(direction, flags)
-    if single_fault:
+    if fault_class == "one":
         entry = THESIS_TABLE_3_2[direction].get(key)
         return () if entry is None else (entry,)
-    return _cell(direction, key)
+    return _restrict(_cell(direction, key), fault_class)
+
+
+def _fault_class(fault_class: str) -> str:
+    if fault_class not in FAULT_CLASSES:
+        raise ValueError(f"fault_class must be one of {FAULT_CLASSES}; got "
+                         f"{fault_class!r}")
+    return fault_class
+
+
+def _restrict(candidates, fault_class: str):
+    """The candidates of the assumed size ("one": single wheels, "two":
+    pairs, "any": all)."""
+    if fault_class == "any":
+        return tuple(candidates)
+    size = 1 if fault_class == "one" else 2
+    return tuple(c for c in candidates if len(c) == size)
 
 
 def second_motion(direction: str) -> str:
@@ -111,19 +136,22 @@ class TableIsolator(LeafSystem):
         - decided
 
     At `decision_time_s` into each diagnostic motion it reads the residual
-    flags: after the first motion, Table 3-3 gives the candidates; when two
+    flags: after the first motion, Table 3-3 gives the candidates (Table
+    3-2 with `fault_class` "one"; only the pairs with "two"); when two
     remain it raises ``request_motion`` for the orthogonal motion, whose
     signature then picks one. ``fault_state`` (4) is the isolated set;
     ``ambiguity`` (11, over `HYPOTHESES`) the candidates left; ``decided``
     1 once the diagnosis is over (a set, or no fault).
     """
 
-    def __init__(self, directions, decision_time_s: float, period_s: float):
+    def __init__(self, directions, decision_time_s: float, period_s: float,
+                 fault_class: str = "any"):
         super().__init__()
         if len(directions) != 2 or directions[1] != ORTHOGONAL[directions[0]]:
             raise ValueError("directions must be a first direction and its "
                              f"orthogonal one; got {directions}")
         self._directions = tuple(directions)
+        self._fault_class = _fault_class(fault_class)
         self._decide = decision_time_s
         self._flags = self.DeclareVectorInputPort("flags", 3)
         self._motion = self.DeclareVectorInputPort("motion_index", 1)
@@ -159,7 +187,8 @@ class TableIsolator(LeafSystem):
             s[2] = 1.0
             flags = self._flags.Eval(context)
             if motion == 0:
-                candidates = table_candidates(self._directions[0], flags)
+                candidates = table_candidates(self._directions[0], flags,
+                                              fault_class=self._fault_class)
             else:
                 previous = [frozenset(h) for h, m in zip(HYPOTHESES, s[10:])
                             if m]

@@ -111,6 +111,30 @@ def thesis_gain_preset() -> ControllerConfig:
                             two_faults=GainSet(1.3, 120.0, 5.0))
 
 
+def camera_gain_preset() -> ControllerConfig:
+    """The default gains for pose feedback from the 30 Hz ceiling camera.
+
+    The exponents k and gradient gains k_NF are the defaults'; the velocity
+    gain K is 10 in every fault state. The velocity error comes from a filter
+    of 30 Hz camera poses, which lags the true velocity by tens of
+    milliseconds, and K sets the bandwidth of that loop. Measured in the
+    camera loop (vision/, 640 px at 30 Hz):
+    - nominal K = 50 oscillates: the lab run chatters in slip and misses its
+      goal; K = 15 settles scenario 1 but limit-cycles at the lab goal (about
+      300 slip events in 20 s); K = 10 reaches both (0 and 4 slip events);
+    - one fault: K = 190 is far beyond what the camera can close; with
+      K = 10 (k_NF = 9) scenario 2 reaches its goal in 14.7 s, 5 slip events;
+      K = 20 doubles the slip events;
+    - two faults: the default (2, 2, 10) already has K = 10.
+    """
+    default = ControllerConfig()
+    return dataclasses.replace(
+        default,
+        nominal=dataclasses.replace(default.nominal, K=10.0),
+        one_fault=dataclasses.replace(default.one_fault, K=10.0),
+        two_faults=dataclasses.replace(default.two_faults, K=10.0))
+
+
 class NavigationFunctionController(LeafSystem):
     """Gain-scheduled, fault-tolerant Navigation-Function controller.
 

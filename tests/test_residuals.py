@@ -86,6 +86,21 @@ def test_thesis_example_wheels_1_and_3():
     assert table_candidates("1a", [0, 0, 0]) == ()
 
 
+def test_fault_class_restricts_the_table_candidates():
+    # Thesis 5.5: the same signature read under "one fault", "exactly two"
+    # and "one or two". 1a, heading -, cross-track -: wheel 2 or 2&4.
+    flags = [0, -1, -1]
+    assert set(table_candidates("1a", flags)) == {frozenset({2}), frozenset({2, 4})}
+    assert table_candidates("1a", flags, fault_class="one") == (frozenset({2}),)
+    assert table_candidates("1a", flags, fault_class="two") == (frozenset({2, 4}),)
+    # No heading deviation: 1&2 or 3&4 whatever the class allows of them.
+    assert table_candidates("1a", [0, 0, 0.0], fault_class="two") == ()
+    assert set(table_candidates("1a", [1, 0, 0], fault_class="two")) == {
+        frozenset({1, 2}), frozenset({3, 4})}
+    with pytest.raises(ValueError, match="fault_class"):
+        table_candidates("1a", flags, fault_class="three")
+
+
 def test_second_motion_runs_only_on_request():
     from pydrake.systems.framework import DiagramBuilder as Builder
     from systems.diagnostic_motion import DiagnosticMotionController, MotionConfig

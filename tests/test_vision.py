@@ -300,6 +300,25 @@ def test_pose_accuracy_across_the_workspace(static_scene):
     assert rms(position) < 0.1 * rms(ippe_position)
 
 
+def test_no_heading_outlier_where_subpix_misplaces_a_corner(static_scene):
+    # Around the lab run's goal, cornerSubPix puts one corner 1.4 to 2.4 px
+    # off in about 2 % of the frames (a 1.5 to 2 degree heading error if
+    # used). Every frame must either be found with the edge-fitted accuracy
+    # or not be reported at all.
+    scene, estimator, render = static_scene
+    rng = np.random.default_rng(7)
+    errors, missed = [], 0
+    for _ in range(250):
+        pose = np.array([-0.4998, -0.7998, 0.0]) + rng.uniform(-1, 1, 3) * [3e-4, 3e-4, 2e-3]
+        estimate, *_ = estimator.measure(render(pose))
+        if estimate is None:
+            missed += 1
+            continue
+        errors.append(abs(wrap_angle(estimate[2] - pose[2])))
+    assert missed <= 2
+    assert math.degrees(max(errors)) < 0.5
+
+
 def test_turned_and_shifted_camera_agrees_with_the_estimator():
     camera = CameraConfig(width=800, height=600, fov_y_deg=60.0, height_m=3.0, x_m=0.3,
                           y_m=-0.2, yaw_deg=30.0)

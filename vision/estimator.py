@@ -91,7 +91,7 @@ def _bilinear(gray: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def refine_corners_with_edges(gray: np.ndarray, corners: np.ndarray, cells: int, *,
-                              iterations: int = 3, max_shift_cells: float = 0.4
+                              iterations: int = 3, max_shift_cells: float = 1.0
                               ) -> np.ndarray | None:
     """Corners from straight-line fits to the four outer edges of the marker.
 
@@ -109,6 +109,11 @@ def refine_corners_with_edges(gray: np.ndarray, corners: np.ndarray, cells: int,
     ``corners`` (4, 2) TL, TR, BR, BL in pixels of ``gray``. Returns the
     refined corners, or None if the marker is too small, too close to the
     image border, or a corner would move more than ``max_shift_cells`` cells.
+
+    ``cornerSubPix`` now and then puts one corner 1 to 2.5 px off (about 2 %
+    of the frames at some poses, which costs 1.5 to 2 degrees); the line fits
+    do not depend on it, so the default guard is one whole cell (3.7 px with
+    the default camera).
     """
     corners = np.asarray(corners, dtype=np.float64)
     h, w = gray.shape
@@ -523,11 +528,13 @@ class MarkerPoseEstimator(LeafSystem):
         return pose, centre, t1 - t0, time.perf_counter() - t1
 
     def _detect(self, gray):
+        """Corners of the marker, or None. With edge refinement, a marker
+        whose edges cannot be fitted counts as not detected: ArUco's own
+        corners are worth about 0.7 degree (median), 2 degrees at worst, and
+        a consumer copes better with a missing frame than with an outlier."""
         corners = detect_marker(self._detector, gray, self._marker_id)
         if corners is not None and self.edge_refinement:
-            refined = refine_corners_with_edges(gray, corners, self.marker_config.cells)
-            if refined is not None:
-                return refined
+            return refine_corners_with_edges(gray, corners, self.marker_config.cells)
         return corners
 
     def _capture(self, context, discrete_state):
