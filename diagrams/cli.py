@@ -36,6 +36,11 @@ def _cmd_simulate(args) -> int:
         if not args.duration > 0:
             raise ValueError(f"--duration must be > 0 s; got {args.duration}")
         scenario.duration_s = args.duration
+    if args.camera:
+        scenario.camera.enabled = True
+    if args.diagnosis is not None:
+        scenario.diagnosis = args.diagnosis
+    scenario.validate()
     run = simulate_scenario(scenario, progress=not args.quiet)
     with output_directory(args.out) as tmp:
         summary = write_scenario_report(run, tmp)
@@ -106,6 +111,12 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--out", required=True, help="output folder")
     simulate.add_argument("--duration", type=float,
                           help="override the scenario's duration_s")
+    simulate.add_argument("--camera", action="store_true",
+                          help="pose feedback from the rendered ceiling camera "
+                               "and its marker estimator instead of the ground "
+                               "truth (the scenario's camera.enabled)")
+    simulate.add_argument("--diagnosis", choices=("oracle", "bank"),
+                          help="override the scenario's fault_state source")
     simulate.add_argument("--quiet", action="store_true",
                           help="no progress bar")
     simulate.set_defaults(func=_cmd_simulate)

@@ -1,0 +1,116 @@
+"""Issue 5's acceptance: the thesis's experimental loop (figure 5-27) with
+the rendered ceiling camera closing the loop, and the section 5.5
+diagnosis experiments on camera poses only."""
+
+import math
+
+import numpy as np
+import pytest
+from pydrake.systems.primitives import VectorLogSink
+
+from diagrams.closed_loop import build_closed_loop, simulate_scenario, summarize_scenario
+from diagrams.diagnosis import DiagnosisConfig, run_diagnosis
+from diagrams.scenario import CameraLoopConfig, load_scenario
+from systems.navigation_controller import ControllerConfig, camera_gain_preset
+from systems.slip_plant import MecanumSlipPlant
+from vision.scene import PlanarPoseToGeometryPose
+
+DEG = math.pi / 180.0
+
+
+def camera_scenario(name, duration_s, **camera):
+    scenario = load_scenario(name)
+    scenario.camera.enabled = True
+    for field, value in camera.items():
+        setattr(scenario.camera, field, value)
+    scenario.duration_s = duration_s
+    return scenario.validate()
+
+
+def check_goal(summary):
+    assert summary["reached_goal"], summary
+    assert not summary["collided"], summary
+    assert summary["max_abs_torque_Nm"] <= 5.0
+    assert summary["max_friction_ratio"] <= 1 + 1e-6
+
+
+def test_nothing_downstream_of_the_camera_reads_the_ground_truth():
+    scenario = camera_scenario("scenario2", 1.0)
+    scenario.diagnosis = "bank"
+    loop = build_closed_loop(scenario)
+    readers = {type(reader) for (reader, _), (source, _)
+               in loop.diagram.connection_map().items()
+               if isinstance(source, MecanumSlipPlant)}
+    # The plant's outputs go to the renderer's pose input and to the logs.
+    assert readers == {PlanarPoseToGeometryPose, VectorLogSink}
+    # ... and the controller's gains are the camera preset.
+    assert scenario.controller_config() == camera_gain_preset()
+    assert camera_gain_preset().nominal.K < ControllerConfig().nominal.K
+
+
+def test_scenario1_estimation_accuracy_and_goal():
+    # The goal is reached at about 23 s; the thesis's 60 s add nothing.
+    summary = summarize_scenario(simulate_scenario(camera_scenario("scenario1", 30.0)))
+    assert summary["pose_error_rms_m"] <= 0.003
+    assert summary["heading_error_rms_rad"] <= 0.5 * DEG
+    assert summary["pose_error_max_m"] <= 0.010
+    assert summary["heading_error_max_rad"] <= 2.0 * DEG
+    assert summary["marker_detection_rate"] >= 0.99
+    check_goal(summary)
+
+
+def test_lab_run_reaches_the_goal():
+    summary = summarize_scenario(simulate_scenario(camera_scenario("lab", 8.0)))
+    check_goal(summary)
+
+
+def test_scenario2_is_diagnosed_online_from_camera_poses():
+    scenario = camera_scenario("scenario2", 22.0)
+    scenario.diagnosis = "bank"
+    run = simulate_scenario(scenario)
+    summary = summarize_scenario(run)
+    assert summary["diagnosis"]["isolated_wheels"] == [1]
+    assert summary["diagnosis"]["isolation_time_s"] >= scenario.faults.time_s
+    check_goal(summary)
+
+
+def test_scenario3_reaches_the_goal_position():
+    summary = summarize_scenario(simulate_scenario(camera_scenario("scenario3", 25.0)))
+    assert not summary["heading_controlled"]
+    check_goal(summary)
+
+
+def test_dropped_frames_and_an_occlusion():
+    scenario = camera_scenario("scenario1", 30.0, frame_drop_probability=0.1,
+                               occlusions=[[3.0, 3.5]], seed=3)
+    scenario.diagnosis = "bank"
+    run = simulate_scenario(scenario)
+    summary = summarize_scenario(run)
+    valid = run["camera_valid"][:, 0] > 0.5
+    occluded = (run["camera_timestamp"][:, 0] >= 3.0) & (run["camera_timestamp"][:, 0] < 3.5)
+    assert not valid[occluded].any()
+    assert 0.8 <= summary["marker_detection_rate"] <= 0.93
+    assert summary["diagnosis"]["isolated_wheels"] == []      # no false alarm
+    assert not run["fault_state"].any()
+    check_goal(summary)
+
+
+@pytest.mark.parametrize("wheels, heading_deg, fault_class, motions", [
+    ((1,), 61.0, "one", 1),       # figure 5-30
+    ((2, 4), 45.0, "two", 1),     # figure 5-31
+    ((1, 2), 58.0, "any", 2),     # figures 5-32, 5-33: needs the left motion
+    ((), 30.0, "any", 1),         # and no false alarm without a fault
+])
+def test_thesis_section_5_5_experiments_on_camera_poses(wheels, heading_deg, fault_class,
+                                                        motions):
+    config = DiagnosisConfig(camera=CameraLoopConfig(enabled=True))
+    run = run_diagnosis(wheels, "1a", config,
+                        start_pose=(0.3, -0.2, math.radians(heading_deg)),
+                        strategy="tables", fault_class=fault_class)
+    assert run.correct, (run.isolated, run.flags)
+    assert run.motions_used == motions
+    # The residuals saw camera estimates, not the truth (which they track
+    # to within the distance moved in one 33 ms frame).
+    error = np.hypot(*(run.signals["measured_pose"] - run.signals["pose"])[:, :2].T)
+    speed, frame = config.motion.speed_mps, 1.0 / 30.0
+    assert 0.0 < error.max() <= speed * frame + 0.001
