@@ -56,12 +56,14 @@ def _cmd_diagnose(args) -> int:
     from diagrams.diagnose_report import write_diagnosis_report
     from diagrams.diagnosis import DiagnosisConfig, false_alarm_run, run_matrix
     from diagrams.output import output_directory
+    from diagrams.scenario import CameraLoopConfig
     from systems.residuals import PoseNoiseConfig
 
     sigma_xy, sigma_deg, rate = args.noise
     config = DiagnosisConfig(noise=PoseNoiseConfig(
         rate_hz=rate, position_sigma_m=sigma_xy,
-        heading_sigma_rad=math.radians(sigma_deg), seed=args.seed).validate())
+        heading_sigma_rad=math.radians(sigma_deg), seed=args.seed).validate(),
+        camera=CameraLoopConfig(enabled=args.camera))
     strategies = ("tables", "bank") if args.strategy == "both" else (
         args.strategy,)
     total = 44 * len(strategies) + args.false_alarm_runs
@@ -132,6 +134,9 @@ def build_parser() -> argparse.ArgumentParser:
                           default=(0.002, 0.3, 30.0),
                           help="pose noise: position sigma [m], heading sigma "
                                "[deg], rate [Hz] (default 0.002 0.3 30)")
+    diagnose.add_argument("--camera", action="store_true",
+                          help="measure the pose with the rendered ceiling "
+                               "camera instead of --noise on the ground truth")
     diagnose.add_argument("--seed", type=int, default=0)
     diagnose.add_argument("--false-alarm-runs", type=int, default=0,
                           help="also run N fault-free 10 s runs of "

@@ -271,20 +271,37 @@ def _diagnosis_summary(run: ScenarioRun) -> dict:
     }
 
 
-def _camera_summary(run: ScenarioRun) -> dict:
-    """Estimate errors: each valid camera pose against the true pose at its
-    image time stamp (interpolated in the log)."""
-    valid = run["camera_valid"][:, 0] > 0.5
-    stamp = run["camera_timestamp"][valid, 0]
-    estimate = run["camera_pose"][valid]
+def camera_estimate_errors(run: ScenarioRun) -> dict:
+    """Per image reported by the marker estimator (each logged image time
+    stamp once, in order): ``time`` [s] (image time), ``valid`` (bool),
+    ``error`` (n, 3): estimate minus the true pose interpolated at the image
+    time (x, y [m], heading [rad] wrapped to [-pi, pi)), NaN where not
+    valid. The log sample at t = 0, before the first image is released
+    (time stamp -inf), is not an image."""
+    stamps = run["camera_timestamp"][:, 0]
+    seen = np.flatnonzero(np.isfinite(stamps))
+    _, first = np.unique(stamps[seen], return_index=True)
+    rows = seen[first]
+    time = stamps[rows]
+    valid = run["camera_valid"][rows, 0] > 0.5
     true = run["pose"]
-    heading = np.unwrap(true[:, 2])
-    truth = np.stack([np.interp(stamp, run.time, true[:, 0]),
-                      np.interp(stamp, run.time, true[:, 1]),
-                      np.interp(stamp, run.time, heading)], axis=1)
-    position = np.hypot(*(estimate[:, :2] - truth[:, :2]).T)
-    angle = np.abs(np.remainder(estimate[:, 2] - truth[:, 2] + np.pi,
-                                2 * np.pi) - np.pi)
+    truth = np.stack([np.interp(time, run.time, true[:, 0]),
+                      np.interp(time, run.time, true[:, 1]),
+                      np.interp(time, run.time, np.unwrap(true[:, 2]))],
+                     axis=1)
+    error = run["camera_pose"][rows] - truth
+    error[:, 2] = np.remainder(error[:, 2] + np.pi, 2 * np.pi) - np.pi
+    error[~valid] = np.nan
+    return {"time": time, "valid": valid, "error": error}
+
+
+def _camera_summary(run: ScenarioRun) -> dict:
+    """Estimate errors of the valid images and the detection rate."""
+    errors = camera_estimate_errors(run)
+    valid = errors["valid"]
+    error = errors["error"][valid]
+    position = np.hypot(error[:, 0], error[:, 1])
+    angle = np.abs(error[:, 2])
     counts = run.loop.camera.estimator.timing_summary()
     return {
         "pose_error_rms_m": float(np.sqrt(np.mean(position ** 2))),
@@ -294,5 +311,3 @@ def _camera_summary(run: ScenarioRun) -> dict:
         "marker_detection_rate": float(valid.mean()),
         "camera_frame_ms_median": counts.get("total_ms_median"),
     }
-
-

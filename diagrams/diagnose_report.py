@@ -143,6 +143,7 @@ THESIS_FIGURES = (
 def write_diagnosis_report(strategy_runs, false_alarms, config, out_dir):
     """strategy_runs: {strategy: [DiagnosisRun]}."""
     report = {"config": {
+        "pose_measurement": "camera" if config.camera.enabled else "noise",
         "noise": vars(config.noise), "motion": vars(config.motion),
         "residual_thresholds": config.residuals.thresholds.tolist(),
         "hypotheses": [list(h) for h in HYPOTHESES]}}

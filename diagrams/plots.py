@@ -8,6 +8,7 @@ change the backend of a notebook that imports it.
 import numpy as np
 from matplotlib.figure import Figure
 
+from diagrams.closed_loop import camera_estimate_errors
 from systems.parameters import WHEEL_NAMES
 
 _WHEEL_LABELS = [f"wheel {i + 1} ({name.replace('_', '-')})"
@@ -174,3 +175,68 @@ def plot_signals(time, values, labels, ylabel, out, title, fault_time=None,
     ax.legend(fontsize=8, ncol=min(len(labels) + 1, 5), loc="upper right")
     fig.tight_layout()
     fig.savefig(out, dpi=110)
+
+
+def _lost_spans(time, valid, period):
+    """(start, end) image-time intervals of consecutive lost images, each
+    image covering +- period / 2."""
+    lost = ~valid
+    edges = np.flatnonzero(np.diff(lost.astype(int)))
+    starts = list(edges[~lost[edges]] + 1)
+    ends = list(edges[lost[edges]])
+    if lost.size and lost[0]:
+        starts.insert(0, 0)
+    if lost.size and lost[-1]:
+        ends.append(len(lost) - 1)
+    return [(time[a] - 0.5 * period, time[b] + 0.5 * period)
+            for a, b in zip(starts, ends)]
+
+
+def plot_camera_errors(run, path, title, fault_time=None, summary=None):
+    """Position error [mm] and heading error [deg] of each camera image
+    against the true pose at its time stamp; lost images (dropped, occluded,
+    marker not found) shaded and ticked. `summary` (of
+    `summarize_scenario`) puts its RMS values in the legend."""
+    errors = camera_estimate_errors(run)
+    time, valid, error = errors["time"], errors["valid"], errors["error"]
+    period = run.loop.camera.scene.camera_config.period_s
+    spans = _lost_spans(time, valid, period)
+    summary = summary or {}
+    fig = Figure(figsize=(10, 6))
+    axes = fig.subplots(2, 1, sharex=True)
+    mm = 1000.0 * error[:, :2]
+    rms = summary.get("pose_error_rms_m")
+    axes[0].plot(time, np.hypot(mm[:, 0], mm[:, 1]), ".-", lw=1, ms=3,
+                 color="k", label="|error|" + (
+                     f" (RMS {1000 * rms:.2f} mm)" if rms is not None else ""))
+    axes[0].plot(time, mm[:, 0], lw=0.8, alpha=0.7, label="x")
+    axes[0].plot(time, mm[:, 1], lw=0.8, alpha=0.7, label="y")
+    axes[0].set_ylabel("position error [mm]")
+    rms = summary.get("heading_error_rms_rad")
+    axes[1].plot(time, np.degrees(error[:, 2]), ".-", lw=1, ms=3,
+                 color="tab:purple", label="heading" + (
+                     f" (RMS {np.degrees(rms):.3f} deg)" if rms is not None
+                     else ""))
+    axes[1].set_ylabel("heading error [deg]")
+    for ax in axes:
+        ax.axhline(0.0, color="k", lw=0.6)
+        for k, (a, b) in enumerate(spans):
+            ax.axvspan(a, b, color="tab:red", alpha=0.15, lw=0,
+                       label="lost (dropped, occluded, not found)"
+                       if k == 0 else None)
+        # A tick per lost image, visible however short the span.
+        ax.plot(time[~valid], np.zeros((~valid).sum()), "|", color="tab:red",
+                ms=8, transform=ax.get_xaxis_transform())
+        if fault_time is not None:
+            ax.axvline(fault_time, color="tab:red", ls="--", lw=1,
+                       label="fault")
+        ax.grid(alpha=0.3)
+        # Above the panel, off the data.
+        ax.legend(loc="lower right", bbox_to_anchor=(1.0, 1.0), fontsize=8,
+                  ncol=4, frameon=False, borderaxespad=0.2)
+    axes[-1].set_xlim(0.0, run.time[-1])
+    axes[-1].set_xlabel("image time [s]")
+    fig.suptitle(f"{title} ({len(valid)} images, {int((~valid).sum())} "
+                 "lost)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)

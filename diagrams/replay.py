@@ -3,11 +3,78 @@
 import math
 
 import numpy as np
-from pydrake.geometry import Box, Cylinder, Meshcat, MeshcatAnimation, Rgba
+from pydrake.geometry import (
+    Box,
+    Cylinder,
+    Meshcat,
+    MeshcatAnimation,
+    Rgba,
+    SurfaceTriangle,
+    TriangleSurfaceMesh,
+)
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
 _BODY_SIZE = (0.58, 0.38, 0.10)
 _BODY_HEIGHT = 0.10        # centre of the body above the floor [m]
+
+_CAMERA_BODY_SIZE = (0.16, 0.12, 0.08)   # along the camera's X, Y, Z [m]
+_LENS_SIZE = (0.035, 0.05)                # radius, length [m]
+# Magenta: no other object of the replay has it. Meshcat draws lines opaque
+# whatever their alpha; only the footprint fill is translucent.
+_CAMERA_RGBA = Rgba(0.85, 0.1, 0.85, 1.0)
+_FOOTPRINT_FILL_RGBA = Rgba(0.85, 0.1, 0.85, 0.08)
+_FOOTPRINT_Z = 0.003       # height of the drawn footprint outline [m]
+
+
+def camera_geometry(camera_config, floor_z: float = 0.0) -> dict:
+    """What :func:`camera_overlay` draws, as world coordinates [m]:
+
+    - ``centre`` (3,): the camera's optical centre, ``X_WC().translation()``;
+    - ``corners`` (3, 4): the image corners (outer pixel edges) seen on the
+      plane z = ``floor_z``, in ``CameraConfig.footprint`` order (top-left,
+      top-right, bottom-right, bottom-left of the image);
+    - ``frustum_start``, ``frustum_end`` (3, 4): the four frustum edges, from
+      the centre to each corner (``SetLineSegments`` layout).
+    """
+    centre = np.asarray(camera_config.X_WC().translation(), dtype=float)
+    xy = np.asarray(camera_config.footprint(floor_z), dtype=float)
+    corners = np.vstack([xy.T, np.full(len(xy), float(floor_z))])
+    return {"centre": centre, "corners": corners,
+            "frustum_start": np.repeat(centre[:, None], corners.shape[1], 1),
+            "frustum_end": corners.copy()}
+
+
+def camera_overlay(camera_config):
+    """An ``extra`` callback for :func:`write_replay` that draws the ceiling
+    camera (a `vision.scene.CameraConfig`), static, under "camera/": its
+    body at ``X_WC`` with the lens towards the optical axis +z
+    ("camera/body"), the four edges of its view frustum down to the floor
+    ("camera/frustum"), and what it sees of the floor ("camera/footprint":
+    the outline, and a faint fill), all from :func:`camera_geometry`."""
+    geometry = camera_geometry(camera_config, 0.0)
+
+    def draw(meshcat, animation, frame_of):
+        meshcat.SetTransform("camera/body", camera_config.X_WC())
+        meshcat.SetObject("camera/body/housing", Box(*_CAMERA_BODY_SIZE),
+                          Rgba(0.3, 0.05, 0.3, 1.0))
+        radius, length = _LENS_SIZE
+        meshcat.SetObject("camera/body/lens", Cylinder(radius, length),
+                          Rgba(0.1, 0.1, 0.1, 1.0))
+        meshcat.SetTransform("camera/body/lens", RigidTransform(
+            [0.0, 0.0, 0.5 * (_CAMERA_BODY_SIZE[2] + length)]))
+        meshcat.SetLineSegments("camera/frustum", geometry["frustum_start"],
+                                geometry["frustum_end"], 2.0, _CAMERA_RGBA)
+        outline = geometry["corners"].copy()
+        outline[2] = _FOOTPRINT_Z
+        meshcat.SetLine("camera/footprint/outline",
+                        np.hstack([outline, outline[:, :1]]), 3.0, _CAMERA_RGBA)
+        # Meshcat draws meshes double-sided: one winding suffices.
+        fill = TriangleSurfaceMesh(
+            [SurfaceTriangle(0, 1, 2), SurfaceTriangle(0, 2, 3)],
+            list((outline - [[0.0], [0.0], [0.001]]).T))
+        meshcat.SetObject("camera/footprint/fill", fill, _FOOTPRINT_FILL_RGBA)
+
+    return draw
 
 
 def write_replay(path, time, pose, wheel_angles, workspace, params,

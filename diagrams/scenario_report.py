@@ -8,7 +8,7 @@ from pydrake.common.yaml import yaml_dump_typed
 from diagrams import plots
 from diagrams.closed_loop import ScenarioRun, summarize_scenario
 from diagrams.output import write_json
-from diagrams.replay import write_replay
+from diagrams.replay import camera_overlay, write_replay
 
 FIGURES = {
     "workspace.png": "workspace, potential field and path (thesis 5-2, 5-3, "
@@ -19,6 +19,11 @@ FIGURES = {
     "pose.png": "pose versus time (5-8)",
     "body_velocity.png": "body velocities (5-9)",
     "wheel_modes.png": "wheel modes",
+}
+
+#: Written as well when the camera closes the loop (`run.loop.camera`).
+CAMERA_FIGURES = {
+    "camera.png": "marker pose estimate errors per image, lost frames shaded",
 }
 
 _WHEELS = [f"wheel {i + 1}" for i in range(4)]
@@ -62,6 +67,13 @@ def write_scenario_report(run: ScenarioRun, out_dir) -> dict:
                         os.path.join(out_dir, "friction.png"),
                         title=f"{sc.name}: contact forces")
     plots.plot_modes(run, os.path.join(out_dir, "wheel_modes.png"))
+    extra = None
+    if run.loop.camera is not None:
+        plots.plot_camera_errors(run, os.path.join(out_dir, "camera.png"),
+                           f"{sc.name}: camera pose estimate errors",
+                           fault_time, summary)
+        extra = camera_overlay(run.loop.camera.scene.camera_config)
     write_replay(os.path.join(out_dir, "replay.html"), t, run["pose"],
-                 run["wheel_angles"], nf.workspace, sc.robot, goal=sc.goal)
+                 run["wheel_angles"], nf.workspace, sc.robot, goal=sc.goal,
+                 extra=extra)
     return summary

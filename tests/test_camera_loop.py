@@ -2,15 +2,19 @@
 the rendered ceiling camera closing the loop, and the section 5.5
 diagnosis experiments on camera poses only."""
 
+import json
 import math
+import os
 
 import numpy as np
 import pytest
 from pydrake.systems.primitives import VectorLogSink
 
+from diagrams.cli import main
 from diagrams.closed_loop import build_closed_loop, simulate_scenario, summarize_scenario
 from diagrams.diagnosis import DiagnosisConfig, run_diagnosis
 from diagrams.scenario import CameraLoopConfig, load_scenario
+from diagrams.scenario_report import CAMERA_FIGURES, FIGURES
 from systems.navigation_controller import ControllerConfig, camera_gain_preset
 from systems.slip_plant import MecanumSlipPlant
 from vision.scene import PlanarPoseToGeometryPose
@@ -46,6 +50,22 @@ def test_nothing_downstream_of_the_camera_reads_the_ground_truth():
     # ... and the controller's gains are the camera preset.
     assert scenario.controller_config() == camera_gain_preset()
     assert camera_gain_preset().nominal.K < ControllerConfig().nominal.K
+
+
+def test_simulate_command_with_the_camera(tmp_path, capsys):
+    out = tmp_path / "lab"
+    assert main(["simulate", "lab", "--camera", "--diagnosis", "bank", "--out", str(out),
+                 "--duration", "1.5", "--quiet"]) == 0
+    assert set(FIGURES) | set(CAMERA_FIGURES) <= set(os.listdir(out))
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("pose_error_rms_m", "pose_error_max_m", "heading_error_rms_rad",
+                "marker_detection_rate", "camera_frame_ms_median"):
+        assert math.isfinite(summary[key]), key
+    # Every image of the 1.5 s found (the log sample before the first image
+    # is not an image).
+    assert summary["marker_detection_rate"] == 1.0
+    assert summary["diagnosis"]["source"] == "bank"
+    assert json.loads(capsys.readouterr().out)["marker_detection_rate"] == 1.0
 
 
 def test_scenario1_estimation_accuracy_and_goal():

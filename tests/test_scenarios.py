@@ -4,7 +4,6 @@ import itertools
 import json
 import os
 
-import numpy as np
 import pytest
 
 from diagrams.cli import main
@@ -97,18 +96,3 @@ def test_simulate_command_reports_a_bad_scenario(tmp_path, capsys):
     assert main(["simulate", "nope", "--out", str(tmp_path / "x")]) == 2
     assert "no scenario file" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
-
-
-def test_camera_closes_the_loop_without_ground_truth():
-    scenario = load_scenario("lab")
-    scenario.camera.enabled = True
-    scenario.duration_s = 2.0
-    run = simulate_scenario(scenario)
-    summary = summarize_scenario(run)
-    assert summary["marker_detection_rate"] >= 0.99
-    assert summary["pose_error_rms_m"] <= 0.003
-    assert summary["heading_error_rms_rad"] <= 0.5 * 3.14159 / 180
-    assert summary["max_friction_ratio"] <= 1 + 1e-6
-    # the controller moved the robot towards the goal on camera poses alone
-    start = np.hypot(*(np.array(scenario.start[:2]) - scenario.goal[:2]))
-    assert summary["final_position_error_m"] < 0.5 * start
