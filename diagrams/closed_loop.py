@@ -139,6 +139,7 @@ def hypothesis_bank_source(noise=None, bank=None, camera=None):
     with `noise`."""
     from systems.hypothesis_bank import BankConfig, HypothesisBank
     from systems.residuals import NoisyPoseSensor, PoseNoiseConfig
+    from vision.estimator import MEASUREMENT_SIGMAS
 
     noise = noise or PoseNoiseConfig()
 
@@ -154,9 +155,7 @@ def hypothesis_bank_source(noise=None, bank=None, camera=None):
         else:
             pose_port = camera.estimator.GetOutputPort("pose")
             valid_port = camera.estimator.GetOutputPort("valid")
-            # The plane fit's error is about 0.2 mm and 0.1 degree; the bank
-            # assumes a little more.
-            period, sigmas = camera.estimator.period_s, (0.001, 0.003)
+            period, sigmas = camera.estimator.period_s, MEASUREMENT_SIGMAS
         config = dataclasses.replace(bank or BankConfig(),
                                      position_sigma_m=sigmas[0],
                                      heading_sigma_rad=sigmas[1])

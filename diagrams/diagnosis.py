@@ -90,13 +90,13 @@ def build_diagnosis_diagram(config: DiagnosisConfig, directions, faulty_wheels,
         config.robot.torque_limit_Nm, config.actuator_time_constant_s))
     if config.camera.enabled:
         from diagrams.closed_loop import add_camera
+        from vision.estimator import MEASUREMENT_SIGMAS
         camera = add_camera(builder, plant.GetOutputPort("pose"), config.camera,
                             start_pose, velocity_filter=False)
         pose_port = camera.estimator.GetOutputPort("pose")
         valid_port = camera.estimator.GetOutputPort("valid")
         period = camera.estimator.period_s
-        # The estimator's error (about 0.2 mm, 0.1 degree), with margin.
-        sigmas = (0.001, 0.003)
+        sigmas = MEASUREMENT_SIGMAS
     else:
         sensor = builder.AddNamedSystem("pose_sensor",
                                         NoisyPoseSensor(config.noise))
@@ -112,6 +112,8 @@ def build_diagnosis_diagram(config: DiagnosisConfig, directions, faulty_wheels,
     builder.Connect(injector.get_output_port(), actuators.get_input_port())
     builder.Connect(actuators.get_output_port(), plant.get_input_port())
     builder.Connect(pose_port, residuals.GetInputPort("measured_pose"))
+    if valid_port is not None:
+        builder.Connect(valid_port, residuals.GetInputPort("valid"))
     builder.Connect(motion.GetOutputPort("commanded_wheel_speeds"),
                     residuals.GetInputPort("commanded_wheel_speeds"))
     builder.Connect(motion.GetOutputPort("motion_index"),

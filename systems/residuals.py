@@ -178,6 +178,7 @@ class ResidualGenerator(LeafSystem):
         - measured_pose
         - commanded_wheel_speeds
         - motion_index
+        - valid (optional)
         output_ports:
         - residuals
         - body_residuals
@@ -194,7 +195,10 @@ class ResidualGenerator(LeafSystem):
     `persistence_samples` samples; a flag, once raised, holds until the next
     motion starts. ``detected`` (1): 1 once any body residual has stayed
     beyond `detection_fraction` of its threshold for `persistence_samples`
-    samples (fault detection; isolation reads the flags).
+    samples (fault detection; isolation reads the flags). ``valid`` (1,
+    optional; unconnected means always valid): a sample with 0 (the
+    camera lost the marker and holds its last pose) is not compared; the
+    nominal motion is integrated on through it.
     """
 
     def __init__(self, model: MecanumModel, period_s: float,
@@ -213,6 +217,7 @@ class ResidualGenerator(LeafSystem):
         self._pose = self.DeclareVectorInputPort("measured_pose", 3)
         self._speeds = self.DeclareVectorInputPort("commanded_wheel_speeds", 4)
         self._motion = self.DeclareVectorInputPort("motion_index", 1)
+        self._valid = self.DeclareVectorInputPort("valid", 1)
         self._state = self.DeclareDiscreteState(np.concatenate(
             [[-1.0], np.zeros(_STATE_SIZE - 1)]))
         self.DeclarePeriodicDiscreteUpdateEvent(period_s, 0.0, self._update)
@@ -237,6 +242,15 @@ class ResidualGenerator(LeafSystem):
             out[k] = values[integrated]
         return out
 
+    def _integrate(self, s, n, rates):
+        """Integrates the nominal rates over one period (trapezoidal after
+        the first sample) into the state vector `s`."""
+        if n > 0:
+            s[_INTEGRALS] += 0.5 * self._period * (s[_RATES] + rates)
+        else:
+            s[_INTEGRALS] += self._period * rates
+        s[_RATES] = rates
+
     def _update(self, context, discrete_state):
         s = context.get_discrete_state(self._state).value().copy()
         motion = int(self._motion.Eval(context)[0])
@@ -251,6 +265,10 @@ class ResidualGenerator(LeafSystem):
         # and this system update together): compare it with the integral
         # up to then, and only then integrate on to now.
         n = int(s[_SAMPLES])
+        if self._valid.HasValue(context) and self._valid.Eval(context)[0] < 0.5:
+            self._integrate(s, n, self.rates(pose[2], self._speeds.Eval(context)))
+            discrete_state.get_mutable_vector(self._state).SetFromVector(s)
+            return
         start = self._config.start_samples
         integral = s[_INTEGRALS]
         if n < start:
@@ -267,12 +285,7 @@ class ResidualGenerator(LeafSystem):
         r = pose - origin - integral
         r[2] = math.remainder(r[2], 2 * math.pi)
         s[_RESIDUALS] = r
-        rates = self.rates(pose[2], self._speeds.Eval(context))
-        if n > 0:
-            s[_INTEGRALS] += 0.5 * self._period * (s[_RATES] + rates)
-        else:
-            s[_INTEGRALS] += self._period * rates
-        s[_RATES] = rates
+        self._integrate(s, n, self.rates(pose[2], self._speeds.Eval(context)))
         s[_SAMPLES] = n + 1
         c, si = math.cos(origin[2]), math.sin(origin[2])
         body = np.array([c * r[0] + si * r[1], -si * r[0] + c * r[1], r[2]])

@@ -134,3 +134,15 @@ def test_thesis_section_5_5_experiments_on_camera_poses(wheels, heading_deg, fau
     error = np.hypot(*(run.signals["measured_pose"] - run.signals["pose"])[:, :2].T)
     speed, frame = config.motion.speed_mps, 1.0 / 30.0
     assert 0.0 < error.max() <= speed * frame + 0.001
+
+
+def test_diagnosis_through_dropped_frames_and_an_occlusion():
+    # While the marker is lost the estimator holds its last pose; compared
+    # with the moving nominal pose that would raise a residual flag.
+    config = DiagnosisConfig(camera=CameraLoopConfig(
+        enabled=True, occlusions=[[0.5, 0.9]], frame_drop_probability=0.1, seed=2))
+    for wheels in ((), (1,)):
+        run = run_diagnosis(wheels, "1a", config, start_pose=(0.3, -0.2, 1.0))
+        assert run.correct, (wheels, run.isolated, run.flags)
+        if not wheels:
+            assert not np.any(run.signals["flags"]) and not np.any(run.signals["detected"])

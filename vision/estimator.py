@@ -319,6 +319,13 @@ _ENTRY = 5
 _COUNT_FRAMES, _COUNT_DETECTED, _COUNT_LOST = 0, 1, 2
 
 
+#: The pose error (position [m], heading [rad]) a consumer of the estimate
+#: should assume with the default camera: the measured error is about
+#: 0.15 mm and 0.1 degree RMS, 0.6 mm and 0.7 degree at worst along the
+#: shipped scenarios; a few times more covers other poses and cameras.
+MEASUREMENT_SIGMAS = (0.001, 0.003)
+
+
 class MarkerPoseEstimator(LeafSystem):
     """Robot pose from the ceiling camera's color image.
 
