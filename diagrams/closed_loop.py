@@ -120,7 +120,7 @@ def add_camera(builder, pose_port, camera, initial_pose, workspace=None,
     from vision.estimator import DetectionFaults
 
     return add_marker_camera(
-        builder, pose_port, latency_s=camera.latency_s,
+        builder, pose_port, camera.camera_config(), latency_s=camera.latency_s,
         faults=DetectionFaults(
             drop_probability=camera.frame_drop_probability,
             occlusions=tuple(tuple(o) for o in camera.occlusions),

@@ -64,6 +64,21 @@ class CameraLoopConfig:
     occlusions: typing.List[typing.List[float]] = dataclasses.field(
         default_factory=list)
     seed: int = 0
+    #: The ceiling camera (vision.scene.CameraConfig); unset fields keep
+    #: its defaults (640 x 640 px, 74 degrees, 4 m above the origin, 30 Hz).
+    width: typing.Optional[int] = None
+    height: typing.Optional[int] = None
+    fov_y_deg: typing.Optional[float] = None
+    height_m: typing.Optional[float] = None
+    frame_rate_hz: typing.Optional[float] = None
+
+    def camera_config(self):
+        """The vision.scene.CameraConfig of these settings."""
+        from vision.scene import CameraConfig
+
+        fields = ("width", "height", "fov_y_deg", "height_m", "frame_rate_hz")
+        return CameraConfig(**{f: getattr(self, f) for f in fields
+                               if getattr(self, f) is not None})
 
     def validate(self, name: str) -> "CameraLoopConfig":
         if not (math.isfinite(self.latency_s) and self.latency_s >= 0):
@@ -76,6 +91,10 @@ class CameraLoopConfig:
             if len(interval) != 2 or not interval[0] < interval[1]:
                 raise ValueError(f"{name}: camera.occlusions must be [t0, t1] "
                                  f"pairs with t0 < t1; got {interval}")
+        try:
+            self.camera_config()
+        except ValueError as e:
+            raise ValueError(f"{name}: camera: {e}") from e
         return self
 
 

@@ -52,6 +52,19 @@ def test_nothing_downstream_of_the_camera_reads_the_ground_truth():
     assert camera_gain_preset().nominal.K < ControllerConfig().nominal.K
 
 
+def test_camera_settings_from_the_scenario_file(tmp_path):
+    path = tmp_path / "s.yaml"
+    path.write_text("name: s\nstart: [0.5, 0.5, 0.0]\n"
+                    "camera: {enabled: true, frame_rate_hz: 60.0, width: 480, height: 400}\n")
+    loop = build_closed_loop(load_scenario(path))
+    assert loop.camera.estimator.period_s == pytest.approx(1.0 / 60.0)
+    info = loop.camera.scene.camera_config.camera_info()
+    assert (info.width(), info.height()) == (480, 400)
+    path.write_text("name: s\ncamera: {enabled: true, fov_y_deg: 200.0}\n")
+    with pytest.raises(ValueError, match="camera: CameraConfig.fov_y_deg"):
+        load_scenario(path)
+
+
 def test_simulate_command_with_the_camera(tmp_path, capsys):
     out = tmp_path / "lab"
     assert main(["simulate", "lab", "--camera", "--diagnosis", "bank", "--out", str(out),
