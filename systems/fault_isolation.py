@@ -72,19 +72,21 @@ def _cell(direction: str, key):
 FAULT_CLASSES = ("one", "two", "any")
 
 
-def table_candidates(direction: str, flags, single_fault: bool = False,
-                     fault_class: str | None = None):
+def table_candidates(direction: str, flags, fault_class: str = "any"):
     """Candidate fault sets of the thesis's table for one motion's flags;
     () when no residual is active (no fault detected). `fault_class` (see
-    FAULT_CLASSES; `single_fault` is the same as "one") restricts them."""
-    fault_class = _fault_class("one" if single_fault else fault_class or "any")
+    FAULT_CLASSES) restricts them: "one" reads Table 3-2."""
+    fault_class = _fault_class(fault_class)
     if not any(flags):
         return ()
     key = signature(direction, flags)
     if fault_class == "one":
         entry = THESIS_TABLE_3_2[direction].get(key)
         return () if entry is None else (entry,)
-    return _restrict(_cell(direction, key), fault_class)
+    candidates = _cell(direction, key)
+    if fault_class == "two":
+        return tuple(c for c in candidates if len(c) == 2)
+    return candidates
 
 
 def _fault_class(fault_class: str) -> str:
@@ -92,15 +94,6 @@ def _fault_class(fault_class: str) -> str:
         raise ValueError(f"fault_class must be one of {FAULT_CLASSES}; got "
                          f"{fault_class!r}")
     return fault_class
-
-
-def _restrict(candidates, fault_class: str):
-    """The candidates of the assumed size ("one": single wheels, "two":
-    pairs, "any": all)."""
-    if fault_class == "any":
-        return tuple(candidates)
-    size = 1 if fault_class == "one" else 2
-    return tuple(c for c in candidates if len(c) == size)
 
 
 def second_motion(direction: str) -> str:
