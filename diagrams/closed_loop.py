@@ -131,39 +131,68 @@ def add_camera(builder, pose_port, camera, initial_pose, workspace=None,
             (o.center[0], o.center[1], o.radius) for o in workspace.obstacles))
 
 
+@dataclasses.dataclass
+class PoseMeasurement:
+    """The measured pose a diagnosis reads: its port, the validity port (None:
+    always valid), the sample period [s] and the noise (position [m],
+    heading [rad]) that its consumers should assume."""
+    pose: object
+    valid: object
+    period_s: float
+    sigmas: tuple
+
+    def connect_to(self, builder, system):
+        """Feeds `system`'s "measured_pose" (and "valid") inputs."""
+        builder.Connect(self.pose, system.GetInputPort("measured_pose"))
+        if self.valid is not None:
+            builder.Connect(self.valid, system.GetInputPort("valid"))
+
+    def bank_config(self, base=None):
+        """`base` (a BankConfig) with this measurement's noise."""
+        from systems.hypothesis_bank import BankConfig
+
+        return dataclasses.replace(base or BankConfig(),
+                                   position_sigma_m=self.sigmas[0],
+                                   heading_sigma_rad=self.sigmas[1])
+
+
+def add_pose_measurement(builder, true_pose_port, noise=None, camera=None
+                         ) -> PoseMeasurement:
+    """The marker estimator of `camera` (MarkerCameraHandles already in
+    `builder`), or without one a NoisyPoseSensor with `noise` added after
+    `true_pose_port`."""
+    from systems.residuals import NoisyPoseSensor, PoseNoiseConfig
+
+    if camera is not None:
+        from vision.estimator import MEASUREMENT_SIGMAS
+
+        estimator = camera.estimator
+        return PoseMeasurement(estimator.GetOutputPort("pose"),
+                               estimator.GetOutputPort("valid"),
+                               estimator.period_s, MEASUREMENT_SIGMAS)
+    noise = noise or PoseNoiseConfig()
+    sensor = builder.AddNamedSystem("pose_sensor", NoisyPoseSensor(noise))
+    builder.Connect(true_pose_port, sensor.get_input_port())
+    # A noise-free sensor still needs positive sigmas in the filters.
+    return PoseMeasurement(sensor.get_output_port(), None, sensor.period_s,
+                           (max(noise.position_sigma_m, 1e-4),
+                            max(noise.heading_sigma_rad, 1e-4)))
+
+
 def hypothesis_bank_source(noise=None, bank=None, camera=None):
     """A fault_state_source: the hypothesis bank, fed with the controller's
     commanded torques and measured poses; its isolated fault set drives the
     controller's gain schedule. The poses come from `camera` (the marker
     estimator's pose and validity) or, without one, from a NoisyPoseSensor
-    with `noise`."""
-    from systems.hypothesis_bank import BankConfig, HypothesisBank
-    from systems.residuals import NoisyPoseSensor, PoseNoiseConfig
-    from vision.estimator import MEASUREMENT_SIGMAS
-
-    noise = noise or PoseNoiseConfig()
+    with `noise` (see `add_pose_measurement`)."""
+    from systems.hypothesis_bank import HypothesisBank
 
     def source(builder, plant, controller):
-        if camera is None:
-            sensor = builder.AddNamedSystem("pose_sensor",
-                                            NoisyPoseSensor(noise))
-            builder.Connect(plant.GetOutputPort("pose"),
-                            sensor.get_input_port())
-            pose_port, valid_port = sensor.get_output_port(), None
-            period, sigmas = sensor.period_s, (noise.position_sigma_m,
-                                               noise.heading_sigma_rad)
-        else:
-            pose_port = camera.estimator.GetOutputPort("pose")
-            valid_port = camera.estimator.GetOutputPort("valid")
-            period, sigmas = camera.estimator.period_s, MEASUREMENT_SIGMAS
-        config = dataclasses.replace(bank or BankConfig(),
-                                     position_sigma_m=sigmas[0],
-                                     heading_sigma_rad=sigmas[1])
+        measurement = add_pose_measurement(builder, plant.GetOutputPort("pose"),
+                                           noise, camera)
         isolator = builder.AddNamedSystem("hypothesis_bank", HypothesisBank(
-            plant.model, period, config))
-        builder.Connect(pose_port, isolator.GetInputPort("measured_pose"))
-        if valid_port is not None:
-            builder.Connect(valid_port, isolator.GetInputPort("valid"))
+            plant.model, measurement.period_s, measurement.bank_config(bank)))
+        measurement.connect_to(builder, isolator)
         builder.Connect(controller.GetOutputPort("wheel_torques"),
                         isolator.GetInputPort("commanded_torques"))
         return isolator.GetOutputPort("fault_state")

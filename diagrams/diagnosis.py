@@ -9,6 +9,7 @@ import numpy as np
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
+from diagrams.closed_loop import add_camera, add_pose_measurement
 from diagrams.scenario import CameraLoopConfig
 from diagrams.simulation import IntegrationConfig, make_simulator
 from systems import fault_isolation as fi
@@ -16,12 +17,7 @@ from systems.diagnostic_motion import DiagnosticMotionController, MotionConfig
 from systems.faults import WheelActuators, WheelFaultInjector
 from systems.hypothesis_bank import HYPOTHESES, BankConfig, HypothesisBank
 from systems.parameters import YoubotParameters
-from systems.residuals import (
-    NoisyPoseSensor,
-    PoseNoiseConfig,
-    ResidualConfig,
-    ResidualGenerator,
-)
+from systems.residuals import PoseNoiseConfig, ResidualConfig, ResidualGenerator
 from systems.slip_plant import MecanumSlipPlant
 
 
@@ -88,45 +84,30 @@ def build_diagnosis_diagram(config: DiagnosisConfig, directions, faulty_wheels,
                                       WheelFaultInjector(faulty_wheels, 0.0))
     actuators = builder.AddNamedSystem("actuators", WheelActuators(
         config.robot.torque_limit_Nm, config.actuator_time_constant_s))
+    camera = None
     if config.camera.enabled:
-        from diagrams.closed_loop import add_camera
-        from vision.estimator import MEASUREMENT_SIGMAS
         camera = add_camera(builder, plant.GetOutputPort("pose"), config.camera,
                             start_pose, velocity_filter=False)
-        pose_port = camera.estimator.GetOutputPort("pose")
-        valid_port = camera.estimator.GetOutputPort("valid")
-        period = camera.estimator.period_s
-        sigmas = MEASUREMENT_SIGMAS
-    else:
-        sensor = builder.AddNamedSystem("pose_sensor",
-                                        NoisyPoseSensor(config.noise))
-        builder.Connect(plant.GetOutputPort("pose"), sensor.get_input_port())
-        pose_port, valid_port = sensor.get_output_port(), None
-        period = sensor.period_s
-        sigmas = (max(config.noise.position_sigma_m, 1e-4),
-                  max(config.noise.heading_sigma_rad, 1e-4))
+    measurement = add_pose_measurement(builder, plant.GetOutputPort("pose"),
+                                       config.noise, camera)
+    period = measurement.period_s
     residuals = builder.AddNamedSystem("residuals", ResidualGenerator(
         plant.model, period, config.residuals))
     builder.Connect(motion.GetOutputPort("wheel_torques"),
                     injector.get_input_port())
     builder.Connect(injector.get_output_port(), actuators.get_input_port())
     builder.Connect(actuators.get_output_port(), plant.get_input_port())
-    builder.Connect(pose_port, residuals.GetInputPort("measured_pose"))
-    if valid_port is not None:
-        builder.Connect(valid_port, residuals.GetInputPort("valid"))
+    measurement.connect_to(builder, residuals)
     builder.Connect(motion.GetOutputPort("commanded_wheel_speeds"),
                     residuals.GetInputPort("commanded_wheel_speeds"))
     builder.Connect(motion.GetOutputPort("motion_index"),
                     residuals.GetInputPort("motion_index"))
     decision_time = 2 * config.motion.ramp_s + config.motion.cruise_s
-    bank_config = dataclasses.replace(
-        config.bank, position_sigma_m=sigmas[0], heading_sigma_rad=sigmas[1],
-        motion_decision_s=decision_time)
+    bank_config = dataclasses.replace(measurement.bank_config(config.bank),
+                                      motion_decision_s=decision_time)
     bank = builder.AddNamedSystem("hypothesis_bank", HypothesisBank(
         plant.model, period, bank_config))
-    builder.Connect(pose_port, bank.GetInputPort("measured_pose"))
-    if valid_port is not None:
-        builder.Connect(valid_port, bank.GetInputPort("valid"))
+    measurement.connect_to(builder, bank)
     builder.Connect(motion.GetOutputPort("wheel_torques"),
                     bank.GetInputPort("commanded_torques"))
     builder.Connect(motion.GetOutputPort("motion_index"),
@@ -149,7 +130,7 @@ def build_diagnosis_diagram(config: DiagnosisConfig, directions, faulty_wheels,
                         motion.GetInputPort("motion_request"))
     ports = {
         "pose": plant.GetOutputPort("pose"),
-        "measured_pose": pose_port,
+        "measured_pose": measurement.pose,
         "residuals": residuals.GetOutputPort("residuals"),
         "body_residuals": residuals.GetOutputPort("body_residuals"),
         "flags": residuals.GetOutputPort("flags"),
