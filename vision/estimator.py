@@ -25,6 +25,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 from pydrake.systems.sensors import ImageRgba8U
 
+from systems.validation import check
 from vision.marker import MarkerConfig, aruco_dictionary
 from vision.scene import CameraConfig, marker_plane_height_m
 
@@ -282,9 +283,8 @@ class DetectionFaults:
     seed: int = 0
 
     def __post_init__(self):
-        if not (np.isfinite(self.drop_probability) and 0.0 <= self.drop_probability <= 1.0):
-            raise ValueError("DetectionFaults.drop_probability must be in [0, 1]; "
-                             f"got {self.drop_probability!r}")
+        check("DetectionFaults.drop_probability", self.drop_probability, "in [0, 1]",
+              lambda v: 0.0 <= v <= 1.0)
         intervals = tuple(tuple(float(v) for v in interval) for interval in self.occlusions)
         for interval in intervals:
             if len(interval) != 2 or not (np.isfinite(interval[0]) and np.isfinite(interval[1])
@@ -292,8 +292,8 @@ class DetectionFaults:
                 raise ValueError("DetectionFaults.occlusions must be (t0, t1) pairs with "
                                  f"t0 < t1; got {interval!r}")
         object.__setattr__(self, "occlusions", intervals)
-        if not (isinstance(self.seed, (int, np.integer)) and self.seed >= 0):
-            raise ValueError(f"DetectionFaults.seed must be an integer >= 0; got {self.seed!r}")
+        check("DetectionFaults.seed", self.seed, "an integer >= 0",
+              lambda v: isinstance(v, (int, np.integer)) and v >= 0)
 
     def frame_lost(self, frame_index: int, t: float) -> bool:
         for t0, t1 in self.occlusions:

@@ -26,6 +26,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from systems.validation import check
+
 #: Prefix of the predefined dictionary names in ``cv2.aruco``.
 _ARUCO_PREFIX = "DICT_"
 
@@ -74,22 +76,19 @@ class MarkerConfig:
     def __post_init__(self):
         dictionary = aruco_dictionary(self.dictionary)
         count = dictionary.bytesList.shape[0]
-        if not (isinstance(self.marker_id, (int, np.integer))
-                and 0 <= int(self.marker_id) < count):
-            raise ValueError(f"MarkerConfig.marker_id must be an integer in [0, {count}) "
-                             f"for {self.dictionary}; got {self.marker_id!r}")
-        if not (np.isfinite(self.side_m) and 0.01 <= self.side_m <= 1.0):
-            raise ValueError(f"MarkerConfig.side_m must be in [0.01, 1.0] m; got {self.side_m!r}")
-        if not (isinstance(self.quiet_zone_cells, (int, np.integer))
-                and 1 <= self.quiet_zone_cells <= 10):
-            raise ValueError("MarkerConfig.quiet_zone_cells must be an integer in [1, 10]; "
-                             f"got {self.quiet_zone_cells!r}")
-        if not (isinstance(self.cell_px, (int, np.integer)) and 1 <= self.cell_px <= 256):
-            raise ValueError(f"MarkerConfig.cell_px must be an integer in [1, 256]; "
-                             f"got {self.cell_px!r}")
-        if not (np.isfinite(self.thickness_m) and 0.0 < self.thickness_m <= 0.05):
-            raise ValueError("MarkerConfig.thickness_m must be in (0, 0.05] m; "
-                             f"got {self.thickness_m!r}")
+        def integer_in(lo, hi):
+            return lambda v: isinstance(v, (int, np.integer)) and lo <= v <= hi
+
+        check("MarkerConfig.marker_id", self.marker_id,
+              f"an integer in [0, {count}) for {self.dictionary}", integer_in(0, count - 1))
+        check("MarkerConfig.side_m", self.side_m, "in [0.01, 1.0] m",
+              lambda v: 0.01 <= v <= 1.0)
+        check("MarkerConfig.quiet_zone_cells", self.quiet_zone_cells,
+              "an integer in [1, 10]", integer_in(1, 10))
+        check("MarkerConfig.cell_px", self.cell_px, "an integer in [1, 256]",
+              integer_in(1, 256))
+        check("MarkerConfig.thickness_m", self.thickness_m, "in (0, 0.05] m",
+              lambda v: 0.0 < v <= 0.05)
 
     @property
     def cells(self) -> int:

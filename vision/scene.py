@@ -51,6 +51,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.sensors import CameraInfo, RgbdSensor
 
+from systems.validation import check
 from vision.marker import MarkerConfig, write_marker_texture
 
 #: Robot body (box) dimensions [m] and the height of its centre above the floor.
@@ -67,11 +68,6 @@ def marker_plane_height_m(marker_config: MarkerConfig) -> float:
     """Height of the marker's top surface above the floor [m] (0.152 m by
     default): the body's top plate plus the marker plate."""
     return BODY_CENTER_HEIGHT_M + 0.5 * BODY_SIZE_M[2] + marker_config.thickness_m
-
-
-def _check(condition: bool, name: str, requirement: str, value) -> None:
-    if not condition:
-        raise ValueError(f"CameraConfig.{name} must be {requirement}; got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -115,28 +111,29 @@ class CameraConfig:
     renderer_name: str = "vtk"
 
     def __post_init__(self):
+        def require(name, allowed, predicate=lambda v: True):
+            check(f"CameraConfig.{name}", getattr(self, name), allowed, predicate)
+
         for name in ("width", "height"):
-            value = getattr(self, name)
-            _check(isinstance(value, (int, np.integer)) and 16 <= value <= 8192, name,
-                   "an integer in [16, 8192] px", value)
-        _check(np.isfinite(self.fov_y_deg) and 1.0 <= self.fov_y_deg <= 150.0,
-               "fov_y_deg", "in [1, 150] degrees", self.fov_y_deg)
-        _check(np.isfinite(self.height_m) and 0.5 <= self.height_m <= 50.0, "height_m",
-               "in [0.5, 50] m above the floor", self.height_m)
+            require(name, "an integer in [16, 8192] px",
+                    lambda v: isinstance(v, (int, np.integer)) and 16 <= v <= 8192)
+        require("fov_y_deg", "in [1, 150] degrees", lambda v: 1.0 <= v <= 150.0)
+        require("height_m", "in [0.5, 50] m above the floor", lambda v: 0.5 <= v <= 50.0)
         for name in ("x_m", "y_m", "yaw_deg"):
-            _check(np.isfinite(getattr(self, name)), name, "finite", getattr(self, name))
-        _check(np.isfinite(self.frame_rate_hz) and 0.1 <= self.frame_rate_hz <= 1000.0,
-               "frame_rate_hz", "in [0.1, 1000] Hz", self.frame_rate_hz)
-        _check(np.isfinite(self.near_m) and 0.0 < self.near_m < self.height_m - 0.5,
-               "near_m", f"in (0, height_m - 0.5) = (0, {self.height_m - 0.5:g}) m",
-               self.near_m)
-        _check(np.isfinite(self.far_m) and self.far_m > self.height_m, "far_m",
-               f"> height_m = {self.height_m:g} m", self.far_m)
-        _check(len(self.render_offset_px) == 2
-               and all(np.isfinite(v) and abs(v) <= 2.0 for v in self.render_offset_px),
-               "render_offset_px", "two finite values within +-2 px", self.render_offset_px)
-        _check(isinstance(self.renderer_name, str) and self.renderer_name != "",
-               "renderer_name", "a non-empty string", self.renderer_name)
+            require(name, "finite")
+        require("frame_rate_hz", "in [0.1, 1000] Hz", lambda v: 0.1 <= v <= 1000.0)
+        require("near_m", f"in (0, height_m - 0.5) = (0, {self.height_m - 0.5:g}) m",
+                lambda v: 0.0 < v < self.height_m - 0.5)
+        require("far_m", f"> height_m = {self.height_m:g} m", lambda v: v > self.height_m)
+        offset = self.render_offset_px
+        if len(offset) != 2:
+            raise ValueError(f"CameraConfig.render_offset_px = {offset!r} is invalid: "
+                             "must be two values (du, dv)")
+        for v in offset:
+            check("CameraConfig.render_offset_px", v, "within +-2 px", lambda v: abs(v) <= 2.0)
+        if not (isinstance(self.renderer_name, str) and self.renderer_name):
+            raise ValueError(f"CameraConfig.renderer_name = {self.renderer_name!r} is "
+                             "invalid: must be a non-empty string")
 
     @property
     def period_s(self) -> float:

@@ -52,6 +52,8 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import EventStatus, LeafSystem, ValueProducer
 
+from systems.validation import check, check_fields
+
 
 @dataclass(frozen=True)
 class VelocityFilterConfig:
@@ -66,16 +68,11 @@ class VelocityFilterConfig:
     lead_s: float = 0.0
 
     def __post_init__(self):
-        for name, lo in (("period_s", 0.0), ("position_noise_m", 0.0),
-                         ("heading_noise_rad", 0.0), ("accel_psd", 0.0),
-                         ("angular_accel_psd", 0.0), ("initial_speed_sigma", 0.0)):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > lo):
-                raise ValueError(f"VelocityFilterConfig.{name} must be finite and > 0; "
-                                 f"got {value!r}")
-        if not (np.isfinite(self.lead_s) and 0.0 <= self.lead_s <= 1.0):
-            raise ValueError(f"VelocityFilterConfig.lead_s must be in [0, 1] s; "
-                             f"got {self.lead_s!r}")
+        check_fields(self, "VelocityFilterConfig.",
+                     ("period_s", "position_noise_m", "heading_noise_rad", "accel_psd",
+                      "angular_accel_psd", "initial_speed_sigma"))
+        check("VelocityFilterConfig.lead_s", self.lead_s, "in [0, 1] s",
+              lambda v: 0.0 <= v <= 1.0)
 
 
 #: Discrete state layout.
