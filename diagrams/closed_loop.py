@@ -303,7 +303,7 @@ def camera_estimate_errors(run: ScenarioRun) -> dict:
     """Per image reported by the marker estimator (each logged image time
     stamp once, in order): ``time`` [s] (image time), ``valid`` (bool),
     ``error`` (n, 3): estimate minus the true pose interpolated at the image
-    time (x, y [m], heading [rad] wrapped to [-pi, pi)), NaN where not
+    time (x, y [m], heading [rad] wrapped to (-pi, pi]), NaN where not
     valid. The log sample at t = 0, before the first image is released
     (time stamp -inf), is not an image."""
     stamps = run["camera_timestamp"][:, 0]
@@ -318,7 +318,7 @@ def camera_estimate_errors(run: ScenarioRun) -> dict:
                       np.interp(time, run.time, np.unwrap(true[:, 2]))],
                      axis=1)
     error = run["camera_pose"][rows] - truth
-    error[:, 2] = np.remainder(error[:, 2] + np.pi, 2 * np.pi) - np.pi
+    error[:, 2] = wrap_angle(error[:, 2])
     error[~valid] = np.nan
     return {"time": time, "valid": valid, "error": error}
 

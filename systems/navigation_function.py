@@ -63,8 +63,9 @@ __all__ = [
 _TWO_PI = 2.0 * math.pi
 
 
-def wrap_angle(angle: float) -> float:
-    """Wrap an angle into (-pi, pi] (pi maps to pi, -pi maps to pi)."""
+def wrap_angle(angle):
+    """Wrap an angle, or a numpy array of them, into (-pi, pi] (pi maps to
+    pi, -pi maps to pi)."""
     return math.pi - (math.pi - angle) % _TWO_PI
 
 

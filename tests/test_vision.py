@@ -27,6 +27,7 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, VectorLogSink
 from pydrake.systems.sensors import RgbdSensor
 
+from systems.navigation_function import wrap_angle
 from vision.camera_loop import add_marker_camera
 from vision.estimator import (
     DetectionFaults,
@@ -35,7 +36,6 @@ from vision.estimator import (
     fit_rigid_2d,
     ippe_pose_from_corners,
     make_detector,
-    wrap_angle,
 )
 from vision.marker import MarkerConfig, marker_image, write_marker_texture
 from vision.scene import (

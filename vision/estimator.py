@@ -25,14 +25,10 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, EventStatus, LeafSystem
 from pydrake.systems.sensors import ImageRgba8U
 
+from systems.navigation_function import wrap_angle
 from systems.validation import check
 from vision.marker import MarkerConfig, aruco_dictionary
 from vision.scene import CameraConfig, marker_plane_height_m
-
-
-def wrap_angle(angle):
-    """Angle(s) wrapped to [-pi, pi)."""
-    return (np.asarray(angle) + math.pi) % (2.0 * math.pi) - math.pi
 
 
 # --------------------------------------------------------------------------
@@ -508,7 +504,7 @@ class MarkerPoseEstimator(LeafSystem):
 
         ``track`` (roi valid, u, v) seeds the region of interest. Returns
         (pose (3,) or None, centre (u, v) or None, detect seconds, estimate
-        seconds). The heading is in [-pi, pi).
+        seconds). The heading is in (-pi, pi].
         """
         t0 = time.perf_counter()
         corners = None
@@ -563,7 +559,7 @@ class MarkerPoseEstimator(LeafSystem):
                 track[0] = 0.0
             else:
                 counts[_COUNT_DETECTED] += 1
-                pose[2] = track[3] + float(wrap_angle(pose[2] - track[3]))
+                pose[2] = track[3] + wrap_angle(pose[2] - track[3])
                 track[:] = (1.0, centre[0], centre[1], pose[2])
         fifo = discrete_state.get_mutable_vector(self._fifo_index).get_mutable_value()
         entry = fifo[(frame % self._fifo_capacity) * _ENTRY:][:_ENTRY]

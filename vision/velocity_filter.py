@@ -52,6 +52,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import EventStatus, LeafSystem, ValueProducer
 
+from systems.navigation_function import wrap_angle
 from systems.validation import check, check_fields
 
 
@@ -182,7 +183,7 @@ class PoseVelocityEstimator(LeafSystem):
         innovation = pose[:2] - xy
         xy, vxy, P = _correct(xy, vxy, P, innovation, self._r_pos)
         th, w, Ph = _predict(x[2], v[2], state[_PH], dt, self.config.angular_accel_psd)
-        innovation = (pose[2] - th + math.pi) % (2.0 * math.pi) - math.pi
+        innovation = wrap_angle(pose[2] - th)
         th, w, Ph = _correct(th, w, Ph, innovation, self._r_head)
         state[_T] = stamp
         state[1:3] = xy
