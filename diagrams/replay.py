@@ -14,8 +14,7 @@ from pydrake.geometry import (
 )
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
-_BODY_SIZE = (0.58, 0.38, 0.10)
-_BODY_HEIGHT = 0.10        # centre of the body above the floor [m]
+from systems.parameters import BODY_CENTER_HEIGHT_M, BODY_SIZE_M
 
 _CAMERA_BODY_SIZE = (0.16, 0.12, 0.08)   # along the camera's X, Y, Z [m]
 _LENS_SIZE = (0.035, 0.05)                # radius, length [m]
@@ -88,11 +87,11 @@ def write_replay(path, time, pose, wheel_angles, workspace, params,
     meshcat.Delete()
     meshcat.SetProperty("/Grid", "visible", False)
     r = params.wheel_radius_m
-    meshcat.SetObject("robot/body", Box(*_BODY_SIZE), Rgba(1.0, 0.55, 0.0, 1))
+    meshcat.SetObject("robot/body", Box(*BODY_SIZE_M), Rgba(1.0, 0.55, 0.0, 1))
     meshcat.SetObject("robot/top_plate", Box(0.2, 0.2, 0.004),
                       Rgba(0.1, 0.1, 0.1, 1))
     meshcat.SetTransform("robot/top_plate", RigidTransform(
-        [0, 0, _BODY_SIZE[2] / 2 + 0.002]))
+        [0, 0, BODY_SIZE_M[2] / 2 + 0.002]))
     for i, (px, py) in enumerate(params.wheel_positions_m):
         name = f"robot/wheel{i + 1}"
         meshcat.SetObject(f"{name}/rim", Cylinder(r, 0.045),
@@ -101,7 +100,7 @@ def write_replay(path, time, pose, wheel_angles, workspace, params,
         meshcat.SetObject(f"{name}/spoke", Box(0.9 * 2 * r, 0.047, 0.012),
                           Rgba(0.9, 0.9, 0.9, 1))
         meshcat.SetTransform(name, RigidTransform(
-            [px, py, r - _BODY_HEIGHT]))
+            [px, py, r - BODY_CENTER_HEIGHT_M]))
     wall = workspace.radius
     meshcat.SetObject("workspace/wall", Cylinder(wall, 0.002),
                       Rgba(0.6, 0.8, 1.0, 0.25))
@@ -130,11 +129,11 @@ def write_replay(path, time, pose, wheel_angles, workspace, params,
     for frame, k in enumerate(indices):
         x, y, theta = pose[k]
         animation.SetTransform(frame, "robot", RigidTransform(
-            RotationMatrix.MakeZRotation(theta), [x, y, _BODY_HEIGHT]))
+            RotationMatrix.MakeZRotation(theta), [x, y, BODY_CENTER_HEIGHT_M]))
         for i, (px, py) in enumerate(params.wheel_positions_m):
             spin = RotationMatrix(RollPitchYaw(0, wheel_angles[k, i], 0))
             animation.SetTransform(frame, f"robot/wheel{i + 1}", RigidTransform(
-                spin @ wheel_axis, [px, py, r - _BODY_HEIGHT]))
+                spin @ wheel_axis, [px, py, r - BODY_CENTER_HEIGHT_M]))
     if extra is not None:
         extra(meshcat, animation, frame_of)
     meshcat.SetAnimation(animation)

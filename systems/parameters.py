@@ -31,6 +31,12 @@ from systems.validation import check
 #: 4 rear-right (0-based indices 0..3 in code).
 WHEEL_NAMES = ("front_left", "front_right", "rear_left", "rear_right")
 
+#: The base's body as rendered by the camera scene and drawn in the replay
+#: (a box): size along body x, y, z [m] and the height of its centre above
+#: the floor [m]. The dynamics do not use it.
+BODY_SIZE_M = (0.58, 0.38, 0.10)
+BODY_CENTER_HEIGHT_M = 0.10
+
 
 def _default_wheel_positions() -> list[list[float]]:
     a, b = 0.228, 0.158  # half wheelbase, half track [m]

@@ -51,12 +51,9 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.sensors import CameraInfo, RgbdSensor
 
+from systems.parameters import BODY_CENTER_HEIGHT_M, BODY_SIZE_M
 from systems.validation import check
 from vision.marker import MarkerConfig, write_marker_texture
-
-#: Robot body (box) dimensions [m] and the height of its centre above the floor.
-BODY_SIZE_M = (0.58, 0.38, 0.10)
-BODY_CENTER_HEIGHT_M = 0.10
 
 FLOOR_RGBA = Rgba(0.5, 0.5, 0.5, 1.0)
 BODY_RGBA = Rgba(0.15, 0.15, 0.2, 1.0)
