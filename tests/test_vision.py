@@ -394,6 +394,28 @@ def test_estimator_in_the_loop_latency_and_occlusion():
     assert summary["total_ms_median"] < 200.0
 
 
+def test_velocity_filter_predicts_over_the_camera_latency():
+    # A straight line at constant velocity (0.3, -0.2) m/s and 0.4 rad/s:
+    # the estimator reports poses `latency` old, i.e. |v| latency = 36 mm
+    # behind; the filter (lead_s = latency) predicts them back to the present.
+    def line(t):
+        return np.array([-0.6 + 0.3 * t, 0.4 - 0.2 * t, 0.3 + 0.4 * t])
+
+    latency = 0.1
+    handles, data, _ = _simulate(line, 2.0, latency_s=latency)
+    assert handles.velocity_filter.config.lead_s == latency
+    settled = data["time"] >= 1.0
+    truth = np.array([line(t) for t in data["time"][settled]])
+    lag = np.hypot(*(data["pose"][settled, :2] - truth[:, :2]).T)
+    filtered = np.hypot(*(data["filter_pose"][settled, :2] - truth[:, :2]).T)
+    speed, period = math.hypot(0.3, 0.2), handles.estimator.period_s
+    # The prediction removes the latency's share of the lag ...
+    assert np.mean(lag) - np.mean(filtered) > 0.9 * speed * latency
+    # ... what is left is the hold between frames: a VectorLogSink samples
+    # just before each update, one period after the value it shows.
+    assert np.mean(filtered) < speed * period + 0.001
+
+
 def test_latency_of_whole_frames_uses_one_event():
     handles, data, _ = _simulate(_circle, 0.3, latency_s=2.0 / 30.0, velocity_filter=False)
     samples = _samples(data)

@@ -50,7 +50,8 @@ def add_marker_camera(builder: DiagramBuilder, pose_output_port: OutputPort,
     ``builder`` (e.g. ``MecanumSlipPlant``'s "pose"). ``initial_pose`` seeds
     the estimator's held pose and the heading unwrapping (pass the plant's
     initial pose). ``velocity_filter``: a config, True for the default one
-    (at the camera frame rate), or False / None for none.
+    (at the camera frame rate, predicting over the latency), or False /
+    None for none.
     ``wall_radius_m`` and ``obstacles`` ((x, y, radius) triples) only add
     rendered geometry. Returns the handles; the estimator's outputs are
     ``pose``, ``valid``, ``timestamp``; the filter's ``pose``,
@@ -70,7 +71,8 @@ def add_marker_camera(builder: DiagramBuilder, pose_output_port: OutputPort,
     vfilter = None
     if velocity_filter:
         config = (velocity_filter if isinstance(velocity_filter, VelocityFilterConfig)
-                  else VelocityFilterConfig(period_s=estimator.period_s))
+                  else VelocityFilterConfig(period_s=estimator.period_s,
+                                            lead_s=estimator.latency_s))
         vfilter = builder.AddSystem(PoseVelocityEstimator(config))
         vfilter.set_name("pose_velocity_estimator")
         for name in ("pose", "valid", "timestamp"):

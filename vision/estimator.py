@@ -28,7 +28,7 @@ from pydrake.systems.sensors import ImageRgba8U
 from systems.navigation_function import wrap_angle
 from systems.validation import check
 from vision.marker import MarkerConfig, aruco_dictionary
-from vision.scene import CameraConfig, marker_plane_height_m
+from vision.scene import CameraConfig, backproject_to_plane, marker_plane_height_m
 
 
 # --------------------------------------------------------------------------
@@ -78,11 +78,10 @@ def _bilinear(gray: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     v0 = np.floor(v).astype(np.intp)
     fu = u - u0
     fv = v - v0
-    img = gray
-    p00 = img[v0, u0]
-    p01 = img[v0, u0 + 1]
-    p10 = img[v0 + 1, u0]
-    p11 = img[v0 + 1, u0 + 1]
+    p00 = gray[v0, u0]
+    p01 = gray[v0, u0 + 1]
+    p10 = gray[v0 + 1, u0]
+    p11 = gray[v0 + 1, u0 + 1]
     return ((p00 * (1.0 - fu) + p01 * fu) * (1.0 - fv)
             + (p10 * (1.0 - fu) + p11 * fu) * fv)
 
@@ -120,7 +119,7 @@ def refine_corners_with_edges(gray: np.ndarray, corners: np.ndarray, cells: int,
         b = np.roll(refined, -1, axis=0)
         sides = b - a
         lengths = np.hypot(sides[:, 0], sides[:, 1])
-        if lengths.min() < 4.0 * cells * 0.5:
+        if lengths.min() < 2.0 * cells:
             return None
         d = sides / lengths[:, None]
         n = np.column_stack([d[:, 1], -d[:, 0]])          # outward normal (image cw order)
@@ -195,18 +194,11 @@ class PlanarMarkerModel:
         self.p_WC = X_WC.translation().copy()
         self.plane_z = float(plane_z_m)
         self.corners_body = np.asarray(corners_body, dtype=float)
-        # Ray direction in the world for pixel (u, v): R_WC @ [(u-cx)/fx, (v-cy)/fy, 1]
-        # = A @ [u, v, 1] with A = R_WC @ K^-1.
-        self.A = self.R_WC @ np.linalg.inv(self.K)
-        self._uv1 = np.ones((4, 3))
+        self.X_WC = X_WC
 
     def backproject(self, corners_px: np.ndarray) -> np.ndarray:
         """World (x, y) of the pixels on the marker plane, (N, 2)."""
-        uv1 = self._uv1 if len(corners_px) == 4 else np.ones((len(corners_px), 3))
-        uv1[:, :2] = corners_px
-        rays = uv1 @ self.A.T
-        s = (self.plane_z - self.p_WC[2]) / rays[:, 2]
-        return self.p_WC[:2] + s[:, None] * rays[:, :2]
+        return backproject_to_plane(corners_px, self.K, self.X_WC, self.plane_z)
 
     def project(self, points_xy: np.ndarray) -> np.ndarray:
         """Pixels (N, 2) of world points (x, y) on the marker plane."""
@@ -353,7 +345,11 @@ class MarkerPoseEstimator(LeafSystem):
     All outputs are state outputs: no direct feedthrough, no algebraic loops.
 
     Detection: in a region of interest around the last detection (about
-    three marker widths), falling back to the whole image if it fails.
+    three marker widths), falling back to the whole image if the marker is
+    not found there; then the edge-line corner refinement
+    (:func:`refine_corners_with_edges`; ArUco's CORNER_REFINE_SUBPIX corners
+    alone give about 0.8 mm and 0.8 degree RMS instead of 0.13 mm and 0.09
+    degree). A marker whose edges cannot be fitted counts as not found.
 
     Time per frame (render, detect, estimate) is profiled on the Python object
     (:meth:`timing_summary`); that is diagnostics only, never read back.
@@ -363,10 +359,7 @@ class MarkerPoseEstimator(LeafSystem):
     plane above the floor; default from the scene's body dimensions),
     ``period_s`` (default 1 / frame rate), ``latency_s`` (>= 0), ``faults``
     (frame drops and occlusions), ``initial_pose`` (held until the first
-    detection; seeds the heading unwrapping), ``use_roi``,
-    ``edge_refinement`` (line fits to the marker edges after
-    CORNER_REFINE_SUBPIX, see :func:`refine_corners_with_edges`; off: about
-    0.8 mm and 0.8 degree RMS instead of 0.13 mm and 0.09 degree).
+    detection; seeds the heading unwrapping).
     """
 
     def __init__(self, camera_config: CameraConfig | None = None,
@@ -375,9 +368,7 @@ class MarkerPoseEstimator(LeafSystem):
                  period_s: float | None = None,
                  latency_s: float = 0.0,
                  faults: DetectionFaults | None = None,
-                 initial_pose=(0.0, 0.0, 0.0),
-                 use_roi: bool = True,
-                 edge_refinement: bool = True):
+                 initial_pose=(0.0, 0.0, 0.0)):
         super().__init__()
         self.camera_config = camera_config or CameraConfig()
         self.marker_config = marker_config or MarkerConfig()
@@ -401,8 +392,6 @@ class MarkerPoseEstimator(LeafSystem):
         self.period_s = float(period)
         self.latency_s = float(latency_s)
         self.marker_height_m = float(marker_height_m)
-        self.use_roi = bool(use_roi)
-        self.edge_refinement = bool(edge_refinement)
         self._detector = make_detector(self.marker_config)
         self._marker_id = int(self.marker_config.marker_id)
         self.model = PlanarMarkerModel(self.camera_config.intrinsic_matrix(),
@@ -509,36 +498,32 @@ class MarkerPoseEstimator(LeafSystem):
         t0 = time.perf_counter()
         corners = None
         h, w = rgba.shape[:2]
-        if self.use_roi and track is not None and track[0] > 0.5:
+        if track is not None and track[0] > 0.5:
             u0 = max(0, int(track[1]) - self._roi_half)
             v0 = max(0, int(track[2]) - self._roi_half)
             u1 = min(w, int(track[1]) + self._roi_half + 1)
             v1 = min(h, int(track[2]) + self._roi_half + 1)
             if u1 - u0 > 16 and v1 - v0 > 16:
                 gray = cv2.cvtColor(rgba[v0:v1, u0:u1], cv2.COLOR_RGBA2GRAY)
-                corners = self._detect(gray)
-                if corners is not None:
-                    corners[:, 0] += u0
-                    corners[:, 1] += v0
+                corners = detect_marker(self._detector, gray, self._marker_id)
+                offset = (u0, v0)
         if corners is None:
             gray = cv2.cvtColor(rgba, cv2.COLOR_RGBA2GRAY)
-            corners = self._detect(gray)
+            corners = detect_marker(self._detector, gray, self._marker_id)
+            offset = (0, 0)
+        if corners is not None:
+            # A marker whose edges cannot be fitted counts as not detected:
+            # ArUco's own corners are worth about 0.7 degree (median), 2 at
+            # worst, and a consumer copes better with a missing frame than
+            # with an outlier.
+            corners = refine_corners_with_edges(gray, corners, self.marker_config.cells)
         t1 = time.perf_counter()
         if corners is None:
             return None, None, t1 - t0, 0.0
+        corners += offset
         pose, _ = self.model.pose(corners)
         centre = corners.mean(axis=0)
         return pose, centre, t1 - t0, time.perf_counter() - t1
-
-    def _detect(self, gray):
-        """Corners of the marker, or None. With edge refinement, a marker
-        whose edges cannot be fitted counts as not detected: ArUco's own
-        corners are worth about 0.7 degree (median), 2 degrees at worst, and
-        a consumer copes better with a missing frame than with an outlier."""
-        corners = detect_marker(self._detector, gray, self._marker_id)
-        if corners is not None and self.edge_refinement:
-            return refine_corners_with_edges(gray, corners, self.marker_config.cells)
-        return corners
 
     def _capture(self, context, discrete_state):
         t = context.get_time()

@@ -72,8 +72,8 @@ class VelocityFilterConfig:
         check_fields(self, "VelocityFilterConfig.",
                      ("period_s", "position_noise_m", "heading_noise_rad", "accel_psd",
                       "angular_accel_psd", "initial_speed_sigma"))
-        check("VelocityFilterConfig.lead_s", self.lead_s, "in [0, 1] s",
-              lambda v: 0.0 <= v <= 1.0)
+        check("VelocityFilterConfig.lead_s", self.lead_s, "in [0, 10] s",
+              lambda v: 0.0 <= v <= 10.0)
 
 
 #: Discrete state layout.
