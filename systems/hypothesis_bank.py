@@ -19,6 +19,7 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from systems.mecanum_model import MecanumModel
+from systems.navigation_function import wrap_angle
 from systems.validation import check_fields
 
 #: The hypotheses: tuples of faulty wheel numbers (1-based).
@@ -55,43 +56,6 @@ class BankConfig:
         check_fields(self, "bank.", ("forgetting",), "in (0, 1]",
                      lambda v: 0 < v <= 1)
         return self
-
-
-class _Filter:
-    """EKF of one hypothesis on the state (x, y, theta, ux, uy, w)."""
-
-    def __init__(self, bank, healthy):
-        self.bank = bank
-        self.healthy = healthy
-
-    def predict(self, s, P, tau, dt):
-        model = self.bank.model
-        force = model.A_m @ (tau * self.healthy)
-        k1 = _rate(model, s, force)
-        k2 = _rate(model, s + 0.5 * dt * k1, force)
-        s_new = s + dt * k2
-        th, ux, uy = s[2], s[3], s[4]
-        c, si = math.cos(th), math.sin(th)
-        A = np.zeros((6, 6))
-        A[0, 2], A[0, 3], A[0, 4] = -si * ux - c * uy, c, -si
-        A[1, 2], A[1, 3], A[1, 4] = c * ux - si * uy, si, c
-        A[2, 5] = 1.0
-        A[3:, 3:] = -model.M_m_inv @ model.reduced_bias_jacobian(s[3:])
-        F = np.eye(6) + dt * A
-        return s_new, F @ P @ F.T + self.bank.Q * dt
-
-
-def _rate(model: MecanumModel, state, force) -> np.ndarray:
-    """d/dt (x, y, theta, ux, uy, w) in roll mode under generalized force
-    A_m tau."""
-    c, si = math.cos(state[2]), math.sin(state[2])
-    v = state[3:]
-    out = np.empty(6)
-    out[0] = c * v[0] - si * v[1]
-    out[1] = si * v[0] + c * v[1]
-    out[2] = v[2]
-    out[3:] = model.M_m_inv @ (force - model.reduced_bias(v))
-    return out
 
 
 class HypothesisBank(LeafSystem):
@@ -142,9 +106,10 @@ class HypothesisBank(LeafSystem):
                           c.yaw_acceleration_sigma ** 2])
         self.R = np.diag([c.position_sigma_m ** 2, c.position_sigma_m ** 2,
                           c.heading_sigma_rad ** 2])
-        self._filters = [_Filter(self, np.array(
-            [0.0 if (i + 1) in h else 1.0 for i in range(4)]))
-            for h in HYPOTHESES]
+        self._Qdt = self.Q * period_s
+        #: (n, 4): 1 for each wheel a hypothesis believes healthy.
+        self._healthy = np.array([[0.0 if (i + 1) in h else 1.0 for i in range(4)]
+                                  for h in HYPOTHESES])
         n = len(HYPOTHESES)
         self._n = n
         self._pose = self.DeclareVectorInputPort("measured_pose", 3)
@@ -204,6 +169,34 @@ class HypothesisBank(LeafSystem):
             s[base + 6:base + 42] = P0
         s[self._L] = 0.0
 
+    def _predict(self, X, P, tau):
+        """One RK2 step of every hypothesis's roll-mode model (states X
+        (n, 6), covariances P (n, 6, 6)) under the commanded torques `tau`
+        with each hypothesis's faulty wheels at zero."""
+        model, dt = self.model, self._period
+        torques = self._healthy * tau
+
+        def rate(X):
+            c, s = np.cos(X[:, 2]), np.sin(X[:, 2])
+            v = X[:, 3:]
+            out = np.empty_like(X)
+            out[:, 0] = c * v[:, 0] - s * v[:, 1]
+            out[:, 1] = s * v[:, 0] + c * v[:, 1]
+            out[:, 2] = v[:, 2]
+            out[:, 3:] = model.roll_mode_acceleration(v, torques)
+            return out
+
+        X_next = X + dt * rate(X + 0.5 * dt * rate(X))
+        # F = I + dt d(rate)/dX at X.
+        c, s = np.cos(X[:, 2]), np.sin(X[:, 2])
+        ux, uy = X[:, 3], X[:, 4]
+        F = np.broadcast_to(np.eye(6), P.shape).copy()
+        F[:, 0, 2], F[:, 0, 3], F[:, 0, 4] = dt * (-s * ux - c * uy), dt * c, -dt * s
+        F[:, 1, 2], F[:, 1, 3], F[:, 1, 4] = dt * (c * ux - s * uy), dt * s, dt * c
+        F[:, 2, 5] = dt
+        F[:, 3:, 3:] -= dt * (model.M_m_inv @ model.reduced_bias_jacobian(X[:, 3:]))
+        return X_next, F @ P @ F.transpose(0, 2, 1) + self._Qdt
+
     def _update(self, context, discrete_state):
         s = self._xd(context).copy()
         pose = self._pose.Eval(context)
@@ -227,29 +220,23 @@ class HypothesisBank(LeafSystem):
         tau = 0.5 * (previous[:4] + previous[4:])
         c = self._config
         L = s[self._L]
-        H = np.hstack([np.eye(3), np.zeros((3, 3))])
         measured = (not self._valid.HasValue(context)
                     or self._valid.Eval(context)[0] > 0.5)
-        for k, flt in enumerate(self._filters):
-            base = 42 * k
-            x = s[base:base + 6]
-            P = s[base + 6:base + 42].reshape(6, 6)
-            x, P = flt.predict(x, P, tau, self._period)
-            if not measured:
-                s[base:base + 6] = x
-                s[base + 6:base + 42] = P.ravel()
-                continue
-            nu = pose - x[:3]
-            nu[2] = math.remainder(nu[2], 2 * math.pi)
-            S = P[:3, :3] + self.R
+        blocks = s[:self._size].reshape(self._n, 42)     # a view into s
+        X, P = self._predict(blocks[:, :6], blocks[:, 6:].reshape(self._n, 6, 6), tau)
+        if measured:
+            nu = pose - X[:, :3]
+            nu[:, 2] = wrap_angle(nu[:, 2])
+            S = P[:, :3, :3] + self.R
             S_inv = np.linalg.inv(S)
-            K = P[:, :3] @ S_inv
-            x = x + K @ nu
-            P = (np.eye(6) - K @ H) @ P
-            L[k] = c.forgetting * L[k] - 0.5 * (
-                nu @ S_inv @ nu + math.log(np.linalg.det(S)))
-            s[base:base + 6] = x
-            s[base + 6:base + 42] = 0.5 * (P + P.T).ravel()
+            K = P[:, :, :3] @ S_inv
+            X = X + np.einsum("kij,kj->ki", K, nu)
+            P = P - K @ P[:, :3, :]
+            P = 0.5 * (P + P.transpose(0, 2, 1))
+            L[:] = c.forgetting * L - 0.5 * (
+                np.einsum("ki,kij,kj->k", nu, S_inv, nu) + np.log(np.linalg.det(S)))
+        blocks[:, :6] = X
+        blocks[:, 6:] = P.reshape(self._n, 36)
         L -= L.max()     # keep them bounded; only differences matter
         s[self._L] = L
         s[self._TAU] = np.concatenate([self._tau.Eval(context), previous[:4]])

@@ -226,25 +226,31 @@ class MecanumModel:
         """B_m(v) of (4.8): M_m v_dot = A_m tau - B_m(v) in roll mode.
 
         Equal to -N^T Q0(N v, tau = 0): the first three rows of N are the
-        identity and the wheel rows are A_m^T."""
+        identity and the wheel rows are A_m^T. `v` (3,) or a stack (..., 3)
+        of body velocities."""
+        v = np.asarray(v, dtype=float)
         m = self.params.total_mass_kg
-        return (np.array([-m * v[2] * v[1], m * v[2] * v[0], 0.0])
-                + self._reduced_damping @ v)
+        bias = v @ self._reduced_damping.T
+        bias[..., 0] -= m * v[..., 2] * v[..., 1]
+        bias[..., 1] += m * v[..., 2] * v[..., 0]
+        return bias
 
     def reduced_bias_jacobian(self, v) -> np.ndarray:
-        """d B_m / d v (3 x 3)."""
+        """d B_m / d v: (3, 3), or (..., 3, 3) for a stack of velocities."""
+        v = np.asarray(v, dtype=float)
         m = self.params.total_mass_kg
-        J = self._reduced_damping.copy()
-        J[0, 1] -= m * v[2]
-        J[0, 2] -= m * v[1]
-        J[1, 0] += m * v[2]
-        J[1, 2] += m * v[0]
+        J = np.broadcast_to(self._reduced_damping, v.shape[:-1] + (3, 3)).copy()
+        J[..., 0, 1] -= m * v[..., 2]
+        J[..., 0, 2] -= m * v[..., 1]
+        J[..., 1, 0] += m * v[..., 2]
+        J[..., 1, 2] += m * v[..., 0]
         return J
 
     def roll_mode_acceleration(self, v, tau) -> np.ndarray:
-        """v_dot from the reduced roll-mode dynamics (4.9)."""
-        return self.M_m_inv @ (self.A_m @ np.asarray(tau, dtype=float)
-                               - self.reduced_bias(v))
+        """v_dot from the reduced roll-mode dynamics (4.9); `v` (..., 3) and
+        `tau` (..., 4) stack alike."""
+        tau = np.asarray(tau, dtype=float)
+        return (tau @ self.A_m.T - self.reduced_bias(v)) @ self.M_m_inv.T
 
     def mode(self, modes) -> ModeDynamics:
         return self._modes[mode_index(modes)]

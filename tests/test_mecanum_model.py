@@ -138,3 +138,20 @@ def test_reduced_bias_is_the_projected_full_bias_and_its_jacobian(model, rng):
             / (2 * h) for e in np.eye(3)])
         np.testing.assert_allclose(model.reduced_bias_jacobian(v), numeric,
                                    atol=1e-6)
+
+
+def test_roll_mode_functions_take_stacks_of_velocities(model, rng):
+    # The hypothesis bank evaluates all its filters at once: a stack (n, 3)
+    # must give, row by row, the projected full model of the single case.
+    v = rng.normal(size=(5, 3))
+    tau = rng.normal(size=(5, 4))
+    bias = model.reduced_bias(v)
+    jacobian = model.reduced_bias_jacobian(v)
+    accel = model.roll_mode_acceleration(v, tau)
+    assert bias.shape == (5, 3) and jacobian.shape == (5, 3, 3) and accel.shape == (5, 3)
+    for k in range(5):
+        projected = -model.N.T @ model.bias(model.rolling_velocities(v[k]), np.zeros(4))
+        np.testing.assert_allclose(bias[k], projected, atol=1e-12)
+        np.testing.assert_allclose(jacobian[k], model.reduced_bias_jacobian(v[k]), atol=0)
+        np.testing.assert_allclose(model.M_m @ accel[k], model.A_m @ tau[k] - projected,
+                                   atol=1e-9)
