@@ -3,7 +3,8 @@
 import math
 
 import numpy as np
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import FirstOrderLowPassFilter, Saturation
 
 
 def fault_mask(wheels) -> np.ndarray:
@@ -73,9 +74,11 @@ class FaultOracle(LeafSystem):
                              else np.zeros(4))
 
 
-class WheelActuators(LeafSystem):
+class WheelActuators(Diagram):
     """Motor current loops: the applied torque follows the (saturated)
-    command with a first-order lag, tau_dot = (sat(u) - tau) / T.
+    command with a first-order lag, tau_dot = (sat(u) - tau) / T, built from
+    Drake's `Saturation` and `FirstOrderLowPassFilter` (it is evaluated at
+    every derivative evaluation of the plant).
 
     The lag makes the torque that reaches the plant continuous in time (a
     sampled controller, a fault or a gain switch would otherwise jump it,
@@ -98,15 +101,11 @@ class WheelActuators(LeafSystem):
                              f"{time_constant_s}")
         if not torque_limit_Nm > 0:
             raise ValueError(f"torque_limit_Nm must be > 0; got {torque_limit_Nm}")
-        self._limit = torque_limit_Nm
-        self._rate = 1.0 / time_constant_s
-        self._state = self.DeclareContinuousState(4)
-        self._in = self.DeclareVectorInputPort("torque_command", 4)
-        self.DeclareStateOutputPort("wheel_torques", self._state)
-
-    def DoCalcTimeDerivatives(self, context, derivatives):
-        command = np.clip(self._in.Eval(context), -self._limit, self._limit)
-        tau = context.get_continuous_state_vector().CopyToVector()
-        derivatives.get_mutable_vector().SetFromVector(
-            self._rate * (command - tau))
-
+        builder = DiagramBuilder()
+        limit = np.full(4, float(torque_limit_Nm))
+        saturation = builder.AddNamedSystem("saturation", Saturation(-limit, limit))
+        lag = builder.AddNamedSystem("lag", FirstOrderLowPassFilter(time_constant_s, 4))
+        builder.Connect(saturation.get_output_port(), lag.get_input_port())
+        builder.ExportInput(saturation.get_input_port(), "torque_command")
+        builder.ExportOutput(lag.get_output_port(), "wheel_torques")
+        builder.BuildInto(self)
