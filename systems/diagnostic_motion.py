@@ -107,7 +107,6 @@ class DiagnosticMotionController(LeafSystem):
             raise ValueError("directions must name at least one motion")
         self._directions = [np.array(DIRECTIONS[d] + (0.0,))
                             for d in directions]
-        self._allocation = np.linalg.pinv(model.A_m)
         self._request = self.DeclareVectorInputPort("motion_request", 1)
         # Discrete state: active motion (-1: none), its start time, and
         # whether the sequence is over.
@@ -152,7 +151,7 @@ class DiagnosticMotionController(LeafSystem):
     def _calc_torques(self, context, output):
         v, a = self.reference(context)
         model = self._model
-        output.SetFromVector(self._allocation @ (
+        output.SetFromVector(model.torque_allocation() @ (
             model.M_m @ a + model.reduced_bias(v)))
 
     def _calc_speeds(self, context, output):

@@ -167,6 +167,7 @@ class MecanumModel:
         # B_m(v) = -N^T Q0(N v, tau = 0): the body-frame Coriolis terms plus
         # the axle damping reflected through the wheels, D_r A_m A_m^T v.
         self._reduced_damping = p.wheel_damping_Nms * self.A_m @ self.A_m.T
+        self._allocations = {}
         self.baumgarte_rate = baumgarte_rate
         self._modes = [ModeDynamics(self, mode_tuple(k), baumgarte_rate)
                        for k in range(NUM_MODES)]
@@ -251,6 +252,15 @@ class MecanumModel:
         `tau` (..., 4) stack alike."""
         tau = np.asarray(tau, dtype=float)
         return (tau @ self.A_m.T - self.reduced_bias(v)) @ self.M_m_inv.T
+
+    def torque_allocation(self, healthy=tuple(range(NUM_WHEELS))) -> np.ndarray:
+        """A_m[:, healthy]^+ (len(healthy) x 3): the least-squares torques of
+        the `healthy` wheels (0-based) that give a generalized force,
+        tau_h = A_m,h^+ (M_m v_dot + B_m(v)). Cached per wheel set."""
+        healthy = tuple(healthy)
+        if healthy not in self._allocations:
+            self._allocations[healthy] = np.linalg.pinv(self.A_m[:, healthy])
+        return self._allocations[healthy]
 
     def mode(self, modes) -> ModeDynamics:
         return self._modes[mode_index(modes)]

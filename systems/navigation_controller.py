@@ -174,8 +174,6 @@ class NavigationFunctionController(LeafSystem):
             self._nf.append(NavigationFunction(
                 workspace, goal, radius, k=gains.k, heading_weight=weight,
                 allow_blocked_passages=allow_blocked_passages))
-        # Pseudo-inverses of the healthy columns of A_m, per fault set.
-        self._allocation = {}
         self._pose = self.DeclareVectorInputPort("pose", 3)
         self._velocity = self.DeclareVectorInputPort("body_velocity", 3)
         self._faults = self.DeclareVectorInputPort("fault_state", 4)
@@ -233,9 +231,7 @@ class NavigationFunctionController(LeafSystem):
         healthy = [i for i in range(4) if i not in faulty]
         tau = np.zeros(4)
         if n_faults < 2:
-            if faulty not in self._allocation:
-                self._allocation[faulty] = np.linalg.pinv(model.A_m[:, healthy])
-            tau[healthy] = self._allocation[faulty] @ (model.M_m @ accel + bias)
+            tau[healthy] = model.torque_allocation(healthy) @ (model.M_m @ accel + bias)
         elif self._is_diagonal(healthy):
             tau[healthy] = self._steer(healthy, pose, velocity, u_d, u_d_dot,
                                        gains, bias)

@@ -155,3 +155,13 @@ def test_roll_mode_functions_take_stacks_of_velocities(model, rng):
         np.testing.assert_allclose(jacobian[k], model.reduced_bias_jacobian(v[k]), atol=0)
         np.testing.assert_allclose(model.M_m @ accel[k], model.A_m @ tau[k] - projected,
                                    atol=1e-9)
+
+
+def test_torque_allocation_inverts_the_healthy_columns(model):
+    # All four wheels: A_m = N_W^T, so its pseudo-inverse is J_V^T; any three
+    # wheels span the generalized forces, and A_m,h A_m,h^+ = I.
+    np.testing.assert_allclose(model.torque_allocation(), model.J_V.T, atol=1e-12)
+    for faulty in range(4):
+        healthy = [i for i in range(4) if i != faulty]
+        np.testing.assert_allclose(model.A_m[:, healthy] @ model.torque_allocation(healthy),
+                                   np.eye(3), atol=1e-12)
