@@ -59,10 +59,13 @@ def _cmd_diagnose(args) -> int:
     from diagrams.scenario import CameraLoopConfig
     from systems.residuals import PoseNoiseConfig
 
-    sigma_xy, sigma_deg, rate = args.noise
-    config = DiagnosisConfig(noise=PoseNoiseConfig(
-        rate_hz=rate, position_sigma_m=sigma_xy,
-        heading_sigma_rad=math.radians(sigma_deg), seed=args.seed).validate(),
+    noise = PoseNoiseConfig(seed=args.seed)
+    if args.noise is not None:
+        sigma_xy, sigma_deg, rate = args.noise
+        noise = PoseNoiseConfig(rate_hz=rate, position_sigma_m=sigma_xy,
+                                heading_sigma_rad=math.radians(sigma_deg),
+                                seed=args.seed)
+    config = DiagnosisConfig(noise=noise.validate(),
         camera=CameraLoopConfig(enabled=args.camera))
     strategies = ("tables", "bank") if args.strategy == "both" else (
         args.strategy,)
@@ -131,9 +134,9 @@ def build_parser() -> argparse.ArgumentParser:
                           default="both")
     diagnose.add_argument("--noise", type=float, nargs=3,
                           metavar=("SIGMA_M", "SIGMA_DEG", "RATE_HZ"),
-                          default=(0.002, 0.3, 30.0),
                           help="pose noise: position sigma [m], heading sigma "
-                               "[deg], rate [Hz] (default 0.002 0.3 30)")
+                               "[deg], rate [Hz] (default: PoseNoiseConfig's, "
+                               "2 mm, 0.3 deg, 30 Hz)")
     diagnose.add_argument("--camera", action="store_true",
                           help="measure the pose with the rendered ceiling "
                                "camera instead of --noise on the ground truth")

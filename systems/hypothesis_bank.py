@@ -43,7 +43,9 @@ class BankConfig:
     #: With a motion_index input: ask for a further motion when nothing is
     #: decided this long into a motion [s].
     motion_decision_s: float = 1.1
-    #: Measurement noise assumed by the filters [m, rad].
+    #: Measurement noise assumed by the filters [m, rad]. The diagram
+    #: builders set it from the pose measurement that feeds the bank
+    #: (`diagrams.closed_loop.PoseMeasurement.bank_config`).
     position_sigma_m: float = 0.002
     heading_sigma_rad: float = math.radians(0.3)
 
