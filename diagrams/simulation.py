@@ -3,6 +3,7 @@
 it does not hold, the context accuracy that witness isolation uses."""
 
 import dataclasses
+import math
 
 from pydrake.systems.analysis import (
     ApplySimulatorConfig,
@@ -46,6 +47,10 @@ class SimulationConfig:
     #: Context accuracy (dimensionless): witness zeros are isolated to
     #: within 0.01 * this, in seconds.
     witness_accuracy: float = 1e-4
+    #: End the steps just short of each predicted witness zero
+    #: (error-controlled integration only): the same isolation accuracy in
+    #: about a fifth of the integrations.
+    witness_lookahead: bool = True
 
     def validate(self) -> "SimulationConfig":
         c = self.simulator_config
@@ -86,12 +91,100 @@ def make_simulator(
     simulator = Simulator(diagram) if context is None else Simulator(diagram, context)
     # ApplySimulatorConfig replaces the integrator and leaves the new one's
     # initial step target unset; keep the one Drake's Simulator starts with
-    # (1e-4 s), so that runs do not depend on how the integrator was set up.
+    # (1e-4 s), so that runs do not depend on how the integrator was set up
+    # (a fixed-step integrator has no such target).
     initial_step = simulator.get_integrator().get_initial_step_size_target()
     ApplySimulatorConfig(config.simulator_config, simulator)
-    simulator.get_mutable_integrator().request_initial_step_size_target(initial_step)
+    if not simulator.get_integrator().get_fixed_step_mode():
+        simulator.get_mutable_integrator().request_initial_step_size_target(
+            initial_step
+        )
     simulator.get_mutable_context().SetAccuracy(config.witness_accuracy)
+    if config.witness_lookahead:
+        lookahead = WitnessLookahead.for_simulator(simulator)
+        if lookahead is not None:
+            simulator.set_monitor(lookahead)
     return simulator
+
+
+class WitnessLookahead:
+    """A Simulator monitor that ends the steps just short of each predicted
+    witness zero, so that Drake's isolation finds the zero at once.
+
+    Drake's simulator isolates a witness zero by bisecting the step that
+    overshot it, down to 0.01 * (context accuracy) seconds, and accepts the
+    first half that does not overshoot: each time the next full step
+    overshoots again, and a mode change costs about 60 integrations (the
+    slip demonstration: 14,000 integrations for 192 mode changes). After
+    every step this monitor reads the smooth witnesses of the systems that
+    list them (a method ``smooth_witness_values(context) -> (key,
+    values)``, the values of one key continuous in time: see
+    :meth:`MecanumSlipPlant.smooth_witness_values`), predicts each one's
+    zero from its last two values (the secant), and caps the integrator's
+    next step: to end half an isolation window short of the nearest zero,
+    or, within a window of it, to a step of 1.9 windows that Drake's first
+    bisection closes. A wrong prediction costs steps, never accuracy: the
+    zero is still isolated by Drake, to the same window. A capped step
+    leaves the integrator's error-controlled step size as it was (Drake's
+    "artificially limited" step), so the steps after the event are as
+    long as before it.
+    """
+
+    #: The cap, in isolation windows, once the zero is predicted within one.
+    FINAL_STEP_WINDOWS = 1.9
+
+    def __init__(self, simulator: Simulator, systems):
+        self._integrator = simulator.get_mutable_integrator()
+        self._max_step = self._integrator.get_maximum_step_size()
+        # Drake's isolation window under error control (Simulator::
+        # GetCurrentWitnessTimeIsolation; the characteristic time is 1 s).
+        self._window = 0.01 * simulator.get_context().get_accuracy()
+        self._systems = list(systems)
+        self._previous = [None] * len(self._systems)
+
+    @classmethod
+    def for_simulator(cls, simulator: Simulator) -> "WitnessLookahead | None":
+        """The lookahead over every system of the simulator's diagram that
+        lists smooth witnesses, or None if there are none or the integrator
+        runs at a fixed step (where the cap would set the step itself)."""
+        if simulator.get_integrator().get_fixed_step_mode():
+            return None
+        systems = [
+            system
+            for system in _leaf_systems(simulator.get_system())
+            if hasattr(system, "smooth_witness_values")
+        ]
+        return cls(simulator, systems) if systems else None
+
+    def __call__(self, root_context):
+        t = root_context.get_time()
+        horizon = math.inf
+        for k, system in enumerate(self._systems):
+            key, values = system.smooth_witness_values(
+                system.GetMyContextFromRoot(root_context)
+            )
+            previous = self._previous[k]
+            self._previous[k] = (key, t, values)
+            if previous is None or previous[0] != key or not t > previous[1]:
+                continue
+            span = t - previous[1]
+            for w, w_previous in zip(values, previous[2]):
+                if 0.0 < w < w_previous:
+                    horizon = min(horizon, w * span / (w_previous - w))
+        window = self._window
+        if horizon < window:
+            step = self.FINAL_STEP_WINDOWS * window
+        else:
+            step = min(horizon - 0.5 * window, self._max_step)
+        self._integrator.set_maximum_step_size(step)
+        return None
+
+
+def _leaf_systems(system):
+    """The leaf systems of `system` (a diagram's, recursively)."""
+    if not hasattr(system, "GetSystems"):
+        return [system]
+    return [leaf for child in system.GetSystems() for leaf in _leaf_systems(child)]
 
 
 def advance_with_progress(
@@ -109,10 +202,13 @@ def advance_with_progress(
     simulation ends there, at the context's time. Returns True when the
     simulation reached `duration`, False when `stop` ended it."""
     start = simulator.get_context().get_time()
+    previous_monitor = simulator.get_monitor()
     if stop is not None:
         system = simulator.get_system()
 
         def monitor(context):
+            if previous_monitor is not None:
+                previous_monitor(context)
             if stop():
                 return EventStatus.ReachedTermination(system, "stop requested")
             return None
@@ -139,7 +235,10 @@ def advance_with_progress(
             return True
     finally:
         if stop is not None:
-            simulator.clear_monitor()
+            if previous_monitor is None:
+                simulator.clear_monitor()
+            else:
+                simulator.set_monitor(previous_monitor)
 
 
 def _advance(simulator: Simulator, time: float) -> bool:

@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from pydrake.systems.analysis import Simulator
+from pydrake.systems.analysis import Simulator, SimulatorConfig
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, TrajectorySource
 
@@ -27,8 +27,8 @@ def test_simulator_config_gives_the_run_of_the_plain_simulator_set_up():
     """make_simulator (ApplySimulatorConfig, then the witness accuracy)
     steps exactly like a default Simulator given the same accuracy, step
     limit and context accuracy by hand: same steps, same mode switches,
-    same states bit for bit."""
-    config = SimulationConfig()
+    same states bit for bit (without the lookahead, which Drake lacks)."""
+    config = SimulationConfig(witness_lookahead=False)
     runs = []
     for by_hand in (False, True):
         diagram, plant, log = _slip_demo()
@@ -54,6 +54,67 @@ def test_simulator_config_gives_the_run_of_the_plain_simulator_set_up():
     assert n0 == n1 > 0
     np.testing.assert_array_equal(t0, t1)
     np.testing.assert_array_equal(x0, x1)
+
+
+def _mode_changes(config, duration_s=4.0):
+    """(times, modes) of the slip demo's mode changes, and the integrations."""
+    builder = DiagramBuilder()
+    plant = builder.AddSystem(MecanumSlipPlant())
+    source = builder.AddSystem(TrajectorySource(slip_demo_profile(1)))
+    builder.Connect(source.get_output_port(), plant.GetInputPort("applied_torque"))
+    log = LogVectorOutput(plant.GetOutputPort("wheel_modes"), builder)
+    simulator = make_simulator(builder.Build(), config)
+    simulator.AdvanceTo(duration_s)
+    data = log.FindLog(simulator.get_context())
+    changed = np.flatnonzero(np.any(np.diff(data.data(), axis=1) != 0, axis=0)) + 1
+    return (
+        data.sample_times()[changed],
+        data.data()[:, changed].T,
+        simulator.get_integrator().get_num_steps_taken(),
+    )
+
+
+def test_the_witness_lookahead_finds_the_same_mode_changes_as_accurately_in_fewer_steps():
+    """With and without the lookahead: the same sequence of wheel modes, each
+    change as close to a tight reference run's (integrator and isolation
+    accuracy 1000x and 100x finer, no lookahead) as Drake's plain isolation
+    puts it, in under a third of the integrations."""
+    tight = SimulationConfig(
+        simulator_config=SimulatorConfig(
+            integration_scheme="runge_kutta3", accuracy=1e-5
+        ),
+        witness_accuracy=1e-6,
+        witness_lookahead=False,
+    )
+    t_ref, modes_ref, _ = _mode_changes(tight)
+    t_plain, modes_plain, steps_plain = _mode_changes(
+        SimulationConfig(witness_lookahead=False)
+    )
+    t_ahead, modes_ahead, steps_ahead = _mode_changes(SimulationConfig())
+    assert len(t_ref) >= 20
+    np.testing.assert_array_equal(modes_plain, modes_ref)
+    np.testing.assert_array_equal(modes_ahead, modes_ref)
+    plain_error = np.max(np.abs(t_plain - t_ref))
+    ahead_error = np.max(np.abs(t_ahead - t_ref))
+    assert ahead_error <= 1.1 * plain_error
+    assert steps_ahead < steps_plain / 3
+
+
+def test_the_witness_lookahead_leaves_fixed_step_integration_alone():
+    config = SimulationConfig(
+        simulator_config=SimulatorConfig(
+            integration_scheme="runge_kutta2",
+            max_step_size=1e-3,
+            use_error_control=False,
+        )
+    )
+    simulator = make_simulator(_slip_demo()[0], config)
+    assert simulator.get_monitor() is None
+    simulator.AdvanceTo(0.01)
+    assert simulator.get_integrator().get_largest_step_size_taken() == pytest.approx(
+        1e-3
+    )
+    assert make_simulator(_slip_demo()[0], SimulationConfig()).get_monitor() is not None
 
 
 def test_the_scenario_file_sets_the_simulator(tmp_path):

@@ -228,22 +228,27 @@ class MecanumSlipPlant(LeafSystem):
 
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
         # The witnesses read the cached solution (one solve per context).
+        self._friction_margins = [self._friction_margin(i) for i in range(NUM_WHEELS)]
         self._roll_witnesses = [
             self.MakeWitnessFunction(
                 f"wheel {i + 1}: friction reaches mu_s F_N",
                 WitnessFunctionDirection.kPositiveThenNonPositive,
-                self._friction_margin(i),
+                self._friction_margins[i],
                 UnrestrictedUpdateEvent(self._on_mode_event),
             )
             for i in range(NUM_WHEELS)
         ]
         # Per slip direction sigma: sigma s_i, positive while slipping.
+        self._signed_slips = {
+            sigma: [self._signed_slip(i, sigma) for i in range(NUM_WHEELS)]
+            for sigma in (SLIP_NEGATIVE, SLIP_POSITIVE)
+        }
         self._slip_witnesses = {
             sigma: [
                 self.MakeWitnessFunction(
                     f"wheel {i + 1}: slip velocity crosses zero",
                     WitnessFunctionDirection.kPositiveThenNonPositive,
-                    self._signed_slip(i, sigma),
+                    self._signed_slips[sigma][i],
                     UnrestrictedUpdateEvent(self._on_mode_event),
                 )
                 for i in range(NUM_WHEELS)
@@ -262,6 +267,7 @@ class MecanumSlipPlant(LeafSystem):
         # The active witnesses of each mode (with and without the lock
         # input connected), listed once (the simulator asks at every step).
         self._witnesses_of_mode = {}
+        self._contact_witness_values_of_mode = {}
 
     #: Where the wheel speeds sit in the ``state`` output (18).
     wheel_speed_indices = np.arange(VELOCITIES.start + 3, VELOCITIES.start + 7)
@@ -365,6 +371,23 @@ class MecanumSlipPlant(LeafSystem):
                 ]
             self._witnesses_of_mode[key] = witnesses
         return witnesses
+
+    def smooth_witness_values(self, context) -> tuple[int, list[float]]:
+        """The active contact witnesses at `context` (the rolling wheels'
+        friction margins and the slipping wheels' signed slips, wheel by
+        wheel; the rotor-lock witnesses, steps of an input, excluded),
+        keyed by the wheel mode: values of one key form a smooth function
+        of time between mode changes (see
+        :class:`diagrams.simulation.WitnessLookahead`)."""
+        index = int(context.get_discrete_state_vector().GetAtIndex(_MODE_INDEX))
+        values = self._contact_witness_values_of_mode.get(index)
+        if values is None:
+            values = [
+                self._friction_margins[i] if m == ROLL else self._signed_slips[m][i]
+                for i, m in enumerate(self.model.mode_by_index(index).modes)
+            ]
+            self._contact_witness_values_of_mode[index] = values
+        return index, [value(context) for value in values]
 
     def _friction_margin(self, i):
         """Witness of wheel i rolling: mu_s F_N - |F_i| (with the margin)."""
