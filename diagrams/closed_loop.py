@@ -211,6 +211,7 @@ def simulate_scenario(
         ),
         "wall_time_s": wall,
         "interrupted": not completed,
+        "integrator_steps": simulator.get_integrator().get_num_steps_taken(),
     }
     if loop.camera is not None:
         records["camera_frame_times_s"] = loop.camera.estimator.frame_times_s()

@@ -228,27 +228,22 @@ class MecanumSlipPlant(LeafSystem):
 
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
         # The witnesses read the cached solution (one solve per context).
-        self._friction_margins = [self._friction_margin(i) for i in range(NUM_WHEELS)]
         self._roll_witnesses = [
             self.MakeWitnessFunction(
                 f"wheel {i + 1}: friction reaches mu_s F_N",
                 WitnessFunctionDirection.kPositiveThenNonPositive,
-                self._friction_margins[i],
+                self._witness_value(i, ROLL),
                 UnrestrictedUpdateEvent(self._on_mode_event),
             )
             for i in range(NUM_WHEELS)
         ]
         # Per slip direction sigma: sigma s_i, positive while slipping.
-        self._signed_slips = {
-            sigma: [self._signed_slip(i, sigma) for i in range(NUM_WHEELS)]
-            for sigma in (SLIP_NEGATIVE, SLIP_POSITIVE)
-        }
         self._slip_witnesses = {
             sigma: [
                 self.MakeWitnessFunction(
                     f"wheel {i + 1}: slip velocity crosses zero",
                     WitnessFunctionDirection.kPositiveThenNonPositive,
-                    self._signed_slips[sigma][i],
+                    self._witness_value(i, sigma),
                     UnrestrictedUpdateEvent(self._on_mode_event),
                 )
                 for i in range(NUM_WHEELS)
@@ -267,7 +262,7 @@ class MecanumSlipPlant(LeafSystem):
         # The active witnesses of each mode (with and without the lock
         # input connected), listed once (the simulator asks at every step).
         self._witnesses_of_mode = {}
-        self._contact_witness_values_of_mode = {}
+        self._contact_witnesses_of_mode = {}
 
     #: Where the wheel speeds sit in the ``state`` output (18).
     wheel_speed_indices = np.arange(VELOCITIES.start + 3, VELOCITIES.start + 7)
@@ -380,33 +375,35 @@ class MecanumSlipPlant(LeafSystem):
         of time between mode changes (see
         :class:`diagrams.simulation.WitnessLookahead`)."""
         index = int(context.get_discrete_state_vector().GetAtIndex(_MODE_INDEX))
-        values = self._contact_witness_values_of_mode.get(index)
-        if values is None:
-            values = [
-                self._friction_margins[i] if m == ROLL else self._signed_slips[m][i]
+        witnesses = self._contact_witnesses_of_mode.get(index)
+        if witnesses is None:
+            witnesses = [
+                self._contact_witness(i, m)
                 for i, m in enumerate(self.model.mode_by_index(index).modes)
             ]
-            self._contact_witness_values_of_mode[index] = values
-        return index, [value(context) for value in values]
+            self._contact_witnesses_of_mode[index] = witnesses
+        solution = self._solution.Eval(context)
+        return index, [witness(solution) for witness in witnesses]
 
-    def _friction_margin(self, i):
-        """Witness of wheel i rolling: mu_s F_N - |F_i| (with the margin)."""
-        solution, limit = self._solution, self._stick_limit
-        e = _FORCES.start + int(SLIP_ROWS[i])
-        n = _FORCES.start + int(ROLL_ROWS[i])
+    def _contact_witness(self, i, m):
+        """Wheel i's witness in wheel mode m, a function of the solution:
+        rolling, mu_s F_N - |F_i| (with the margin); slipping in direction
+        sigma = m, sigma s_i."""
+        if m == ROLL:
+            limit = self._stick_limit
+            e = _FORCES.start + int(SLIP_ROWS[i])
+            n = _FORCES.start + int(ROLL_ROWS[i])
+            return lambda f: limit - math.hypot(f[e], f[n])
+        k = _SLIP.start + i
+        if m > 0:
+            return lambda f: f[k]
+        return lambda f: -f[k]
 
-        def margin(context):
-            f = solution.Eval(context)
-            return limit - math.hypot(f[e], f[n])
-
-        return margin
-
-    def _signed_slip(self, i, sigma):
-        """Witness of wheel i slipping in direction sigma: sigma s_i."""
-        solution, k = self._solution, _SLIP.start + i
-        if sigma > 0:
-            return lambda context: solution.Eval(context)[k]
-        return lambda context: -solution.Eval(context)[k]
+    def _witness_value(self, i, m):
+        """The witness function's value: wheel i's contact witness in mode
+        m at the context's (cached) solution."""
+        solution, witness = self._solution, self._contact_witness(i, m)
+        return lambda context: witness(solution.Eval(context))
 
     # ------------------------------------------------------------ events
     def _initialize(self, context, state):
