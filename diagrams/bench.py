@@ -81,6 +81,7 @@ def bench_closed_loop(
         "wall_time_s": round(best.wall_time_s, 4),
         "realtime_factor": round(scenario.duration_s / best.wall_time_s, 1),
         "mode_switches": best.mode_switches,
+        "integrator_steps": best.logs.records["integrator_steps"],
     }
     if camera:
         from diagrams.analysis.scenario import camera_summary

@@ -140,7 +140,8 @@ def main(argv=None) -> int:
         choices=list(CASES),
         default=list(CASES),
         metavar="CASE",
-        help=f"cases to run (default all: {', '.join(CASES)})",
+        # argparse formats help with %: the case names' "10 %" must be escaped.
+        help=f"cases to run (default all: {', '.join(CASES)})".replace("%", "%%"),
     )
     parser.add_argument(
         "--false-alarm-runs",

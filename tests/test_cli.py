@@ -722,6 +722,16 @@ def test_version_and_help_on_every_option(capsys):
                 name,
                 action.dest,
             )
+        assert sub.format_help()
+
+
+def test_the_robustness_table_script_has_a_help(capsys):
+    from diagrams import robustness
+
+    with pytest.raises(SystemExit) as exit_:
+        robustness.main(["--help"])
+    assert exit_.value.code == 0
+    assert "yaw inertia +10 %" in " ".join(capsys.readouterr().out.split())
 
 
 def test_the_live_view_moves_the_robot_of_the_replay_scene():
