@@ -135,7 +135,7 @@ class WitnessLookahead:
 
     def __init__(self, simulator: Simulator, systems):
         self._integrator = simulator.get_mutable_integrator()
-        self._max_step = self._integrator.get_maximum_step_size()
+        self._max_step = self._step = self._integrator.get_maximum_step_size()
         # Drake's isolation window under error control (Simulator::
         # GetCurrentWitnessTimeIsolation; the characteristic time is 1 s).
         self._window = 0.01 * simulator.get_context().get_accuracy()
@@ -176,7 +176,9 @@ class WitnessLookahead:
             step = self.FINAL_STEP_WINDOWS * window
         else:
             step = min(horizon - 0.5 * window, self._max_step)
-        self._integrator.set_maximum_step_size(step)
+        if step != self._step:
+            self._integrator.set_maximum_step_size(step)
+            self._step = step
         return None
 
 
