@@ -21,6 +21,7 @@ import hashlib
 import os
 import tempfile
 from dataclasses import dataclass
+from functools import cache
 from pathlib import Path
 
 import cv2
@@ -50,6 +51,13 @@ def aruco_dictionary(name: str) -> cv2.aruco.Dictionary:
             f"choose one of {', '.join(aruco_dictionary_names())}"
         )
     return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name))
+
+
+@cache
+def _marker_size(name: str) -> int:
+    """Bits across a marker of the predefined dictionary ``name``
+    (:attr:`MarkerConfig.cells` is read per frame)."""
+    return aruco_dictionary(name).markerSize
 
 
 @dataclass(frozen=True)
@@ -124,7 +132,7 @@ class MarkerConfig:
     @property
     def cells(self) -> int:
         """Cells across the black square: the data bits plus the one-cell border."""
-        return aruco_dictionary(self.dictionary).markerSize + 2
+        return _marker_size(self.dictionary) + 2
 
     @property
     def cell_m(self) -> float:
