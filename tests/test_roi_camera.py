@@ -8,12 +8,13 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import ConstantVectorSource
 
 from vision.camera_loop import add_marker_camera
 from vision.estimator import DetectionFaults
 from vision.imaging import ImagingConfig, ImagingModel, render_window
 from vision.marker import MarkerConfig
-from vision.roi_camera import window_camera
+from vision.roi_camera import WindowCameras, window_camera
 from vision.scene import CameraConfig, marker_plane_height_m
 
 
@@ -56,6 +57,56 @@ def test_window_camera_is_the_full_camera_shifted_on_the_marker_plane(window):
         np.testing.assert_allclose(
             X_WC.GetAsMatrix4(), config.X_WC().GetAsMatrix4(), atol=1e-15
         )
+
+
+def test_cached_window_cameras_render_as_cameras_built_for_the_window():
+    """WindowCameras keeps the ColorRenderCamera of each window size and
+    principal point: a window rendered through a kept camera (built for
+    another window of that size) is the window rendered through a camera
+    built for it, pixel for pixel."""
+    config = CameraConfig()
+    builder = DiagramBuilder()
+    pose = builder.AddSystem(ConstantVectorSource([0.6, 0.4, 0.3]))
+    handles = add_marker_camera(
+        builder, pose.get_output_port(), config, velocity_filter=False
+    )
+    diagram = builder.Build()
+    scene_graph = handles.scene_graph
+    context = scene_graph.GetMyContextFromRoot(diagram.CreateDefaultContext())
+    query = scene_graph.get_query_output_port().Eval(context)
+    world = scene_graph.world_frame_id()
+    z = handles.scene.marker_height_m
+    cameras = WindowCameras(config, z)
+    windows = [
+        # Windows of a size on one side of the principal point (one camera),
+        # around it (a camera per principal point), another size, the other
+        # side.
+        (340, 340, 436, 436),
+        (344, 346, 440, 442),
+        (272, 272, 368, 368),
+        (276, 268, 372, 364),
+        (340, 340, 452, 436),
+        (100, 120, 196, 216),
+    ]
+    kept = {}
+    for window in windows:
+        camera, X_WC = cameras(window)
+        fresh, X_fresh = window_camera(config, window, z)
+        info, expected = camera.core().intrinsics(), fresh.core().intrinsics()
+        key = (info.width(), info.height(), info.center_x(), info.center_y())
+        assert kept.setdefault(key, camera) is camera
+        assert key == (
+            expected.width(),
+            expected.height(),
+            expected.center_x(),
+            expected.center_y(),
+        )
+        np.testing.assert_array_equal(X_WC.GetAsMatrix4(), X_fresh.GetAsMatrix4())
+        image = query.RenderColorImage(camera, world, X_WC).data
+        np.testing.assert_array_equal(
+            image, query.RenderColorImage(fresh, world, X_fresh).data
+        )
+    assert len(kept) == 5
 
 
 def test_a_window_of_the_imaging_is_that_part_of_the_whole_frame():

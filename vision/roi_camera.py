@@ -28,6 +28,8 @@ reads nothing but the marker plate.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import (
@@ -49,24 +51,52 @@ def window_camera(camera_config, window, plane_z_m: float):
     pixel (i, j) of the window image is pixel (u0 + i, v0 + j) of the full
     frame on the plane z = ``plane_z_m`` (and everywhere if the window
     contains the full camera's principal point)."""
-    u0, v0, u1, v1 = (int(v) for v in window)
-    width, height = u1 - u0, v1 - v0
-    info = camera_config.camera_info()
-    fx, fy = info.focal_x(), info.focal_y()
-    cx, cy = info.center_x() - u0, info.center_y() - v0
-    # CameraInfo wants the principal point strictly inside the image.
-    cx_in = float(np.clip(cx, 0.5, width - 1.5))
-    cy_in = float(np.clip(cy, 0.5, height - 1.5))
-    depth = camera_config.height_m - plane_z_m
-    # Camera frame: X right (u), Y down (v), looking along Z at the plane.
-    shift = RigidTransform([(cx_in - cx) * depth / fx, (cy_in - cy) * depth / fy, 0.0])
-    core = RenderCameraCore(
-        camera_config.renderer_name,
-        CameraInfo(width, height, fx, fy, cx_in, cy_in),
-        ClippingRange(camera_config.near_m, camera_config.far_m),
-        RigidTransform(),
-    )
-    return ColorRenderCamera(core, False), camera_config.X_WC() @ shift
+    return WindowCameras(camera_config, plane_z_m)(window)
+
+
+class WindowCameras:
+    """:func:`window_camera` for one camera, called per frame: the camera's
+    intrinsics and pose are read once, and the ``ColorRenderCamera`` of a
+    window size and principal point is built once (the renderer reads a
+    camera's intrinsics on every render; only the pose changes with the
+    window's place, and away from the principal point only the pose)."""
+
+    #: Window cameras kept (sizes times principal points in use).
+    _CACHED_CAMERAS = 64
+
+    def __init__(self, camera_config, plane_z_m: float):
+        info = camera_config.camera_info()
+        self._focal = (info.focal_x(), info.focal_y())
+        self._center = (info.center_x(), info.center_y())
+        self._depth = camera_config.height_m - plane_z_m
+        self._X_WC = camera_config.X_WC()
+        self._renderer = camera_config.renderer_name
+        self._clipping = (camera_config.near_m, camera_config.far_m)
+        self._camera = lru_cache(maxsize=self._CACHED_CAMERAS)(self._make_camera)
+
+    def __call__(self, window):
+        """(ColorRenderCamera, X_WC) of the window (see :func:`window_camera`)."""
+        u0, v0, u1, v1 = (int(v) for v in window)
+        width, height = u1 - u0, v1 - v0
+        fx, fy = self._focal
+        cx, cy = self._center[0] - u0, self._center[1] - v0
+        # CameraInfo wants the principal point strictly inside the image.
+        cx_in = min(max(cx, 0.5), width - 1.5)
+        cy_in = min(max(cy, 0.5), height - 1.5)
+        # Camera frame: X right (u), Y down (v), looking along Z at the plane.
+        shift = RigidTransform(
+            [(cx_in - cx) * self._depth / fx, (cy_in - cy) * self._depth / fy, 0.0]
+        )
+        return self._camera(width, height, cx_in, cy_in), self._X_WC @ shift
+
+    def _make_camera(self, width, height, cx, cy) -> ColorRenderCamera:
+        core = RenderCameraCore(
+            self._renderer,
+            CameraInfo(width, height, *self._focal, cx, cy),
+            ClippingRange(*self._clipping),
+            RigidTransform(),
+        )
+        return ColorRenderCamera(core, False)
 
 
 class WindowRenderCamera(LeafSystem):
@@ -109,6 +139,7 @@ class WindowRenderCamera(LeafSystem):
         self.imaging = (imaging or ImagingConfig()).resolved()
         self.plane_z_m = float(plane_z_m)
         self._parent = parent_frame
+        self._cameras = WindowCameras(camera_config, self.plane_z_m)
         self._full = (0, 0, camera_config.width, camera_config.height)
         self._query_port = self.DeclareAbstractInputPort(
             "query_object", AbstractValue.Make(QueryObject())
@@ -166,6 +197,6 @@ class WindowRenderCamera(LeafSystem):
     def _calc_image(self, context, output):
         _, rendered = self._windows.Eval(context)
         query = self._query_port.Eval(context)
-        camera, X_WC = window_camera(self.camera_config, rendered, self.plane_z_m)
+        camera, X_WC = self._cameras(rendered)
         image = query.RenderColorImage(camera, self._parent, X_WC)
         output.set_value(image)
