@@ -171,6 +171,9 @@ def refine_corners_with_edges(
     the default camera and marker).
     """
     corners = np.asarray(corners, dtype=np.float64)
+    # The samples' arithmetic is in double precision: convert the image once
+    # rather than its samples in every pass.
+    gray = np.asarray(gray, dtype=np.float64)
     h, w = gray.shape
     refined = corners.copy()
     ideal_corners = corners
