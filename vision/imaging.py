@@ -368,7 +368,7 @@ def render_window(camera_config, imaging: "ImagingConfig", window) -> tuple:
     m = _RENDER_MARGIN_PX
     u0, v0, u1, v1 = max(0, u0 - m), max(0, v0 - m), min(w, u1 + m), min(h, v1 + m)
     # Sizes rounded up to _RENDER_QUANTUM_PX: the renderer resizes its
-    # window when the size changes, which costs about 0.5 ms.
+    # buffers when the size changes, which costs about 0.1 ms.
     q = _RENDER_QUANTUM_PX
     u0, u1 = _grow(u0, u1, -(-(u1 - u0) // q) * q, w)
     v0, v1 = _grow(v0, v1, -(-(v1 - v0) // q) * q, h)

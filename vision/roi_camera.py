@@ -1,13 +1,16 @@
 """Render only a window of the ceiling camera's frame.
 
 The marker covers a few thousand of the frame's 410,000 pixels, and the VTK
-renderer costs about 45 ns a pixel whatever it draws. The estimator asks for
-the sensor window it expects the marker in (its ``window`` output: the
-predicted marker with margins, or the whole frame to (re)acquire it);
-:class:`WindowRenderCamera` renders the part of the pinhole frame that the
-camera's imaging needs for that window (:func:`vision.imaging.render_window`:
-the window grown by the blur kernel, through the lens, plus a margin), with
-a camera whose principal point is shifted to the window.
+renderer costs about 35-45 ns a pixel whatever it draws, on top of about
+0.5 ms a render (its passes, about 2.5 us per geometry in the scene, the
+hand-off to its rasteriser threads): a 100 x 100 px window takes about 1 ms,
+the whole frame 15 ms. The estimator asks for the sensor window it expects
+the marker in (its ``window`` output: the predicted marker with margins, or
+the whole frame to (re)acquire it); :class:`WindowRenderCamera` renders the
+part of the pinhole frame that the camera's imaging needs for that window
+(:func:`vision.imaging.render_window`: the window grown by the blur kernel,
+through the lens, plus a margin), with a camera whose principal point is
+shifted to the window.
 
     estimator.window -> WindowRenderCamera (+ SceneGraph query) -> ImagingModel
                      -> MarkerPoseEstimator (window image + its place)
@@ -24,6 +27,14 @@ principal point on that plane); only geometry at other heights moves, by
 parallax (the body's vertical sides, seen by the real camera at an angle,
 and the floor around the robot shift by up to a few pixels). The estimator
 reads nothing but the marker plate.
+
+The renderer takes a camera's size and projection on every render (it
+resizes its buffers only when the size changes, about 0.1 ms; the rendered
+windows' sizes are rounded up, see :func:`vision.imaging.render_window`), so
+a window camera can be kept: :class:`WindowCameras` builds the camera of a
+window size and principal point once; away from the image centre the
+principal point is the window's corner whatever its place, and only the
+pose changes.
 """
 
 from __future__ import annotations
