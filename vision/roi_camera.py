@@ -1,13 +1,16 @@
 """Render only a window of the ceiling camera's frame.
 
 The marker covers a few thousand of the frame's 410,000 pixels, and the VTK
-renderer costs about 45 ns a pixel whatever it draws. The estimator asks for
-the sensor window it expects the marker in (its ``window`` output: the
-predicted marker with margins, or the whole frame to (re)acquire it);
-:class:`WindowRenderCamera` renders the part of the pinhole frame that the
-camera's imaging needs for that window (:func:`vision.imaging.render_window`:
-the window grown by the blur kernel, through the lens, plus a margin), with
-a camera whose principal point is shifted to the window.
+renderer costs about 35-45 ns a pixel whatever it draws, on top of about
+0.5 ms a render (its passes, about 2.5 us per geometry in the scene, the
+hand-off to its rasteriser threads): a 100 x 100 px window takes about 1 ms,
+the whole frame 15 ms. The estimator asks for the sensor window it expects
+the marker in (its ``window`` output: the predicted marker with margins, or
+the whole frame to (re)acquire it); :class:`WindowRenderCamera` renders the
+part of the pinhole frame that the camera's imaging needs for that window
+(:func:`vision.imaging.render_window`: the window grown by the blur kernel,
+through the lens, plus a margin), with a camera whose principal point is
+shifted to the window.
 
     estimator.window -> WindowRenderCamera (+ SceneGraph query) -> ImagingModel
                      -> MarkerPoseEstimator (window image + its place)
@@ -24,9 +27,19 @@ principal point on that plane); only geometry at other heights moves, by
 parallax (the body's vertical sides, seen by the real camera at an angle,
 and the floor around the robot shift by up to a few pixels). The estimator
 reads nothing but the marker plate.
+
+The renderer takes a camera's size and projection on every render (it
+resizes its buffers only when the size changes, about 0.1 ms; the rendered
+windows' sizes are rounded up, see :func:`vision.imaging.render_window`), so
+a window camera can be kept: :class:`WindowCameras` builds the camera of a
+window size and principal point once; away from the image centre the
+principal point is the window's corner whatever its place, and only the
+pose changes.
 """
 
 from __future__ import annotations
+
+from functools import lru_cache
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -49,24 +62,52 @@ def window_camera(camera_config, window, plane_z_m: float):
     pixel (i, j) of the window image is pixel (u0 + i, v0 + j) of the full
     frame on the plane z = ``plane_z_m`` (and everywhere if the window
     contains the full camera's principal point)."""
-    u0, v0, u1, v1 = (int(v) for v in window)
-    width, height = u1 - u0, v1 - v0
-    info = camera_config.camera_info()
-    fx, fy = info.focal_x(), info.focal_y()
-    cx, cy = info.center_x() - u0, info.center_y() - v0
-    # CameraInfo wants the principal point strictly inside the image.
-    cx_in = float(np.clip(cx, 0.5, width - 1.5))
-    cy_in = float(np.clip(cy, 0.5, height - 1.5))
-    depth = camera_config.height_m - plane_z_m
-    # Camera frame: X right (u), Y down (v), looking along Z at the plane.
-    shift = RigidTransform([(cx_in - cx) * depth / fx, (cy_in - cy) * depth / fy, 0.0])
-    core = RenderCameraCore(
-        camera_config.renderer_name,
-        CameraInfo(width, height, fx, fy, cx_in, cy_in),
-        ClippingRange(camera_config.near_m, camera_config.far_m),
-        RigidTransform(),
-    )
-    return ColorRenderCamera(core, False), camera_config.X_WC() @ shift
+    return WindowCameras(camera_config, plane_z_m)(window)
+
+
+class WindowCameras:
+    """:func:`window_camera` for one camera, called per frame: the camera's
+    intrinsics and pose are read once, and the ``ColorRenderCamera`` of a
+    window size and principal point is built once (the renderer reads a
+    camera's intrinsics on every render; only the pose changes with the
+    window's place, and away from the principal point only the pose)."""
+
+    #: Window cameras kept (sizes times principal points in use).
+    _CACHED_CAMERAS = 64
+
+    def __init__(self, camera_config, plane_z_m: float):
+        info = camera_config.camera_info()
+        self._focal = (info.focal_x(), info.focal_y())
+        self._center = (info.center_x(), info.center_y())
+        self._depth = camera_config.height_m - plane_z_m
+        self._X_WC = camera_config.X_WC()
+        self._renderer = camera_config.renderer_name
+        self._clipping = (camera_config.near_m, camera_config.far_m)
+        self._camera = lru_cache(maxsize=self._CACHED_CAMERAS)(self._make_camera)
+
+    def __call__(self, window):
+        """(ColorRenderCamera, X_WC) of the window (see :func:`window_camera`)."""
+        u0, v0, u1, v1 = (int(v) for v in window)
+        width, height = u1 - u0, v1 - v0
+        fx, fy = self._focal
+        cx, cy = self._center[0] - u0, self._center[1] - v0
+        # CameraInfo wants the principal point strictly inside the image.
+        cx_in = min(max(cx, 0.5), width - 1.5)
+        cy_in = min(max(cy, 0.5), height - 1.5)
+        # Camera frame: X right (u), Y down (v), looking along Z at the plane.
+        shift = RigidTransform(
+            [(cx_in - cx) * self._depth / fx, (cy_in - cy) * self._depth / fy, 0.0]
+        )
+        return self._camera(width, height, cx_in, cy_in), self._X_WC @ shift
+
+    def _make_camera(self, width, height, cx, cy) -> ColorRenderCamera:
+        core = RenderCameraCore(
+            self._renderer,
+            CameraInfo(width, height, *self._focal, cx, cy),
+            ClippingRange(*self._clipping),
+            RigidTransform(),
+        )
+        return ColorRenderCamera(core, False)
 
 
 class WindowRenderCamera(LeafSystem):
@@ -109,6 +150,7 @@ class WindowRenderCamera(LeafSystem):
         self.imaging = (imaging or ImagingConfig()).resolved()
         self.plane_z_m = float(plane_z_m)
         self._parent = parent_frame
+        self._cameras = WindowCameras(camera_config, self.plane_z_m)
         self._full = (0, 0, camera_config.width, camera_config.height)
         self._query_port = self.DeclareAbstractInputPort(
             "query_object", AbstractValue.Make(QueryObject())
@@ -166,6 +208,6 @@ class WindowRenderCamera(LeafSystem):
     def _calc_image(self, context, output):
         _, rendered = self._windows.Eval(context)
         query = self._query_port.Eval(context)
-        camera, X_WC = window_camera(self.camera_config, rendered, self.plane_z_m)
+        camera, X_WC = self._cameras(rendered)
         image = query.RenderColorImage(camera, self._parent, X_WC)
         output.set_value(image)
