@@ -115,9 +115,9 @@ class WitnessLookahead:
     overshot it, down to 0.01 * (context accuracy) seconds, and accepts the
     first half that does not overshoot: each time the next full step
     overshoots again, and a mode change costs about 60 integrations (the
-    slip demonstration: 14,000 integrations for 192 mode changes). After
-    every step this monitor reads the smooth witnesses of the systems that
-    list them (a method ``smooth_witness_values(context) -> (key,
+    slip demonstration: 14,000 integrations for 192 mode changes). This
+    monitor reads the smooth witnesses of the systems that list them (a
+    method ``smooth_witness_values(context) -> (key,
     values)``, the values of one key continuous in time: see
     :meth:`MecanumSlipPlant.smooth_witness_values`), predicts each one's
     zero from its last two values (the secant), and caps the integrator's
@@ -127,11 +127,17 @@ class WitnessLookahead:
     zero is still isolated by Drake, to the same window. A capped step
     leaves the integrator's error-controlled step size as it was (Drake's
     "artificially limited" step), so the steps after the event are as
-    long as before it.
+    long as before it. The witnesses are read after every step that
+    Drake's isolation cut short, and otherwise once a quarter of the
+    predicted time to the nearest zero has passed (in a closed loop that
+    rolls, about once a second: the monitor then costs next to nothing).
     """
 
     #: The cap, in isolation windows, once the zero is predicted within one.
     FINAL_STEP_WINDOWS = 1.9
+    #: The witnesses are read again after this fraction of the predicted
+    #: time to the nearest zero (every step once nothing approaches zero).
+    LOOK_AGAIN_FRACTION = 0.25
 
     def __init__(self, simulator: Simulator, systems):
         self._integrator = simulator.get_mutable_integrator()
@@ -141,6 +147,8 @@ class WitnessLookahead:
         self._window = 0.01 * simulator.get_context().get_accuracy()
         self._systems = list(systems)
         self._previous = [None] * len(self._systems)
+        self._next_look = -math.inf
+        self._steps = 0
 
     @classmethod
     def for_simulator(cls, simulator: Simulator) -> "WitnessLookahead | None":
@@ -158,6 +166,14 @@ class WitnessLookahead:
 
     def __call__(self, root_context):
         t = root_context.get_time()
+        # Drake counts each isolation pass as a step: more than one since
+        # the last call means a witness was isolated (every mode change is,
+        # and so is a witness jump that its secant could not see coming).
+        steps = self._integrator.get_num_steps_taken()
+        isolated = steps != self._steps + 1
+        self._steps = steps
+        if t < self._next_look and not isolated:
+            return None
         horizon = math.inf
         for k, system in enumerate(self._systems):
             key, values = system.smooth_witness_values(
@@ -171,6 +187,13 @@ class WitnessLookahead:
             for w, w_previous in zip(values, previous[2]):
                 if 0.0 < w < w_previous:
                     horizon = min(horizon, w * span / (w_previous - w))
+        # A zero predicted far ahead is looked at again a quarter of the
+        # way there (the steps in between cannot reach it unless a witness
+        # turns sharply, which costs Drake's plain isolation, never
+        # accuracy).
+        self._next_look = (
+            t + self.LOOK_AGAIN_FRACTION * horizon if horizon < math.inf else t
+        )
         window = self._window
         if horizon < window:
             step = self.FINAL_STEP_WINDOWS * window

@@ -139,3 +139,22 @@ def test_the_scenario_file_sets_the_simulator(tmp_path):
         path.write_text("name: s\nsimulation:\n" + text)
         with pytest.raises(ValueError, match=field):
             load_scenario(path)
+
+
+def test_the_witness_lookahead_leaves_a_rolling_closed_loop_as_it_steps():
+    """No wheel approaches its friction limit in scenario 1: the lookahead
+    caps no step (same step count and states as without it)."""
+    from diagrams.closed_loop import simulate_scenario
+
+    runs = []
+    for lookahead in (False, True):
+        scenario = load_scenario("scenario1")
+        scenario.duration_s = 5.0
+        scenario.simulation.witness_lookahead = lookahead
+        runs.append(simulate_scenario(scenario, progress=False))
+    plain, ahead = runs
+    assert (
+        ahead.logs.records["integrator_steps"]
+        == (plain.logs.records["integrator_steps"])
+    )
+    np.testing.assert_array_equal(ahead.logs["pose"], plain.logs["pose"])
