@@ -108,6 +108,9 @@ def run_bench(duration_s: float = 20.0, repeats: int = 3) -> dict:
         "closed_loop_camera": bench_closed_loop(
             "scenario1", 1, camera=True, duration_s=10.0
         ),
+        "closed_loop_camera_whole_scenario": bench_closed_loop(
+            "scenario1", 1, camera=True
+        ),
         "closed_loop_camera_full_frame": bench_closed_loop(
             "scenario1", 1, camera=True, duration_s=10.0, roi=False
         ),
