@@ -166,7 +166,11 @@ RECORDS = {
     ),
     "initial_kinetic_energy": ("J", ("plant",), "kinetic energy at the start"),
     "final_kinetic_energy": ("J", ("plant",), "kinetic energy at the end"),
-    "integrator_steps": ("count", ("plant",), "integrator steps taken"),
+    "integrator_steps": (
+        "count",
+        ("scenario", "plant"),
+        "integrator steps taken (witness isolation passes included)",
+    ),
 }
 
 
