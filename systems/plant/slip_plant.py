@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -228,15 +229,25 @@ class MecanumSlipPlant(LeafSystem):
 
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
         # The witnesses read the cached solution (one solve per context).
-        self._roll_witnesses = [
-            self.MakeWitnessFunction(
-                f"wheel {i + 1}: friction reaches mu_s F_N",
+        # The rolling wheels share one witness, their smallest friction
+        # margin (Drake calls each witness twice a step; every margin is
+        # > 0 at a step's start, a mode being selected strictly inside the
+        # cones, so the smallest changes sign exactly when the first does).
+        wheel_sets = [
+            wheels
+            for n in range(1, NUM_WHEELS + 1)
+            for wheels in itertools.combinations(range(NUM_WHEELS), n)
+        ]
+        self._roll_witness_of_wheels = {
+            wheels: self.MakeWitnessFunction(
+                f"wheels {', '.join(str(i + 1) for i in wheels)}: friction "
+                "reaches mu_s F_N",
                 WitnessFunctionDirection.kPositiveThenNonPositive,
-                self._witness_value(i, ROLL),
+                self._smallest_friction_margin(wheels),
                 UnrestrictedUpdateEvent(self._on_mode_event),
             )
-            for i in range(NUM_WHEELS)
-        ]
+            for wheels in wheel_sets
+        }
         # Per slip direction sigma: sigma s_i, positive while slipping.
         self._slip_witnesses = {
             sigma: [
@@ -250,15 +261,17 @@ class MecanumSlipPlant(LeafSystem):
             ]
             for sigma in (SLIP_NEGATIVE, SLIP_POSITIVE)
         }
-        self._lock_witnesses = [
-            self.MakeWitnessFunction(
-                f"wheel {i + 1}: rotor locks",
+        # The wheels not yet locked share one witness too (0.5 - their
+        # largest lock input, > 0 at every step's start).
+        self._lock_witness_of_wheels = {
+            wheels: self.MakeWitnessFunction(
+                f"wheels {', '.join(str(i + 1) for i in wheels)}: a rotor locks",
                 WitnessFunctionDirection.kPositiveThenNonPositive,
-                lambda c, i=i: 0.5 - self._locked_port.Eval(c)[i],
+                self._lock_margin(wheels),
                 UnrestrictedUpdateEvent(self._on_mode_event),
             )
-            for i in range(NUM_WHEELS)
-        ]
+            for wheels in wheel_sets
+        }
         # The active witnesses of each mode (with and without the lock
         # input connected), listed once (the simulator asks at every step).
         self._witnesses_of_mode = {}
@@ -354,16 +367,18 @@ class MecanumSlipPlant(LeafSystem):
         witnesses = self._witnesses_of_mode.get(key)
         if witnesses is None:
             mode = self.model.mode_by_index(key[0])
-            witnesses = [
-                self._roll_witnesses[i] if m == ROLL else self._slip_witnesses[m][i]
+            rolling = tuple(i for i, m in enumerate(mode.modes) if m == ROLL)
+            witnesses = [self._roll_witness_of_wheels[rolling]] if rolling else []
+            witnesses += [
+                self._slip_witnesses[m][i]
                 for i, m in enumerate(mode.modes)
+                if m != ROLL
             ]
-            if key[1]:
-                witnesses += [
-                    self._lock_witnesses[i]
-                    for i in range(NUM_WHEELS)
-                    if i not in mode.locked_wheels
-                ]
+            unlocked = tuple(
+                i for i in range(NUM_WHEELS) if i not in mode.locked_wheels
+            )
+            if key[1] and unlocked:
+                witnesses.append(self._lock_witness_of_wheels[unlocked])
             self._witnesses_of_mode[key] = witnesses
         return witnesses
 
@@ -398,6 +413,22 @@ class MecanumSlipPlant(LeafSystem):
         if m > 0:
             return lambda f: f[k]
         return lambda f: -f[k]
+
+    def _smallest_friction_margin(self, wheels):
+        """The rolling wheels' witness: the smallest of their margins."""
+        solution = self._solution
+        margins = [self._contact_witness(i, ROLL) for i in wheels]
+
+        def smallest(context):
+            f = solution.Eval(context)
+            return min([margin(f) for margin in margins])
+
+        return smallest
+
+    def _lock_margin(self, wheels):
+        """The unlocked wheels' witness: 0.5 - their largest lock input."""
+        port, wheels = self._locked_port, list(wheels)
+        return lambda context: 0.5 - float(port.Eval(context)[wheels].max())
 
     def _witness_value(self, i, m):
         """The witness function's value: wheel i's contact witness in mode
