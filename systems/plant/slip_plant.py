@@ -230,9 +230,12 @@ class MecanumSlipPlant(LeafSystem):
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
         # The witnesses read the cached solution (one solve per context).
         # The rolling wheels share one witness, their smallest friction
-        # margin (Drake calls each witness twice a step; every margin is
-        # > 0 at a step's start, a mode being selected strictly inside the
-        # cones, so the smallest changes sign exactly when the first does).
+        # margin (Drake calls each witness twice a step). Every margin is
+        # > 0 at a step's start (each event selects the modes strictly
+        # inside the cones, and the applied torque has no jump at a step's
+        # start: the actuators' lag makes it continuous, and a jump of a
+        # trajectory input falls inside a step), so the smallest changes
+        # sign exactly when the first one does.
         wheel_sets = [
             wheels
             for n in range(1, NUM_WHEELS + 1)
