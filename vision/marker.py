@@ -34,12 +34,18 @@ from systems.model.validation import check
 _ARUCO_PREFIX = "DICT_"
 
 
-def aruco_dictionary_names() -> list[str]:
-    """Names of the predefined ``cv2.aruco`` dictionaries (``DICT_4X4_50``, ...)."""
-    return sorted(
-        name
-        for name in dir(cv2.aruco)
-        if name.startswith(_ARUCO_PREFIX) and isinstance(getattr(cv2.aruco, name), int)
+@cache
+def aruco_dictionary_names() -> tuple[str, ...]:
+    """Names of the predefined ``cv2.aruco`` dictionaries (``DICT_4X4_50``,
+    ...), listed once (listing ``cv2.aruco`` takes 15 us, and the estimator
+    reads :attr:`MarkerConfig.cells` every frame)."""
+    return tuple(
+        sorted(
+            name
+            for name in dir(cv2.aruco)
+            if name.startswith(_ARUCO_PREFIX)
+            and isinstance(getattr(cv2.aruco, name), int)
+        )
     )
 
 
@@ -51,13 +57,6 @@ def aruco_dictionary(name: str) -> cv2.aruco.Dictionary:
             f"choose one of {', '.join(aruco_dictionary_names())}"
         )
     return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name))
-
-
-@cache
-def _marker_size(name: str) -> int:
-    """Bits across a marker of the predefined dictionary ``name``
-    (:attr:`MarkerConfig.cells` is read per frame)."""
-    return aruco_dictionary(name).markerSize
 
 
 @dataclass(frozen=True)
@@ -132,7 +131,7 @@ class MarkerConfig:
     @property
     def cells(self) -> int:
         """Cells across the black square: the data bits plus the one-cell border."""
-        return _marker_size(self.dictionary) + 2
+        return aruco_dictionary(self.dictionary).markerSize + 2
 
     @property
     def cell_m(self) -> float:
