@@ -46,9 +46,12 @@ def _per_wheel(quantity: str, unit: str) -> tuple[str, ...]:
     return tuple(f"{quantity} {i} [{unit}]" for i in range(1, 5))
 
 
-def _per_hypothesis(unit: str) -> tuple[str, ...]:
-    names = ["none"] + ["&".join(str(w) for w in h) for h in HYPOTHESES[1:]]
-    return tuple(f"{name} [{unit}]" for name in names)
+def _per_hypothesis(
+    unit: str, hypotheses=tuple((h, False) for h in HYPOTHESES)
+) -> tuple[str, ...]:
+    """Column names over (fault set, locked) hypotheses (default: the fault
+    sets of `HYPOTHESES`)."""
+    return tuple(f"{hypothesis_name(h)} [{unit}]" for h in hypotheses)
 
 
 #: Every signal a run logs, by its key in logs.npz (time-major, one row per
@@ -97,7 +100,7 @@ SIGNALS = {
         runs=("scenario",),
     ),
     "log_likelihoods": Signal(
-        tuple(f"{hypothesis_name(h)} [-]" for h in BANK_HYPOTHESES),
+        _per_hypothesis("-", BANK_HYPOTHESES),
         "the hypothesis bank's windowed log-likelihood per hypothesis (each "
         "fault set with its effectiveness free, then each faulty set locked)",
         runs=("scenario",),

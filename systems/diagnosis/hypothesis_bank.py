@@ -64,7 +64,7 @@ from systems.model.faults import (
     PENDING,
     fault_mask,
 )
-from systems.model.mecanum_model import NUM_WHEELS, MecanumModel
+from systems.model.mecanum_model import NUM_WHEELS, MecanumModel, lock_bits
 from systems.model.validation import check_fields
 
 #: Filter state: pose (3), body velocity (3), wheel effectiveness (4),
@@ -698,7 +698,7 @@ class HypothesisBank(LeafSystem):
         decision time stays the first). The hold rides out the fault's
         onset, when a pair's hypothesis briefly explains the transient by
         a second weak wheel."""
-        code = float(sum(1 << (w - 1) for w in best))
+        code = float(lock_bits(fault_mask(best)))
         if not (
             lead > self._config.decision_margin
             and set(best) > set(self._decided(context))
