@@ -2,8 +2,10 @@
 JavaScript error, draws the scene and, at the end of a run with a fault,
 the failed wheel's marker (`.ci/run` installs the browser)."""
 
+import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 
@@ -47,13 +49,18 @@ def _screenshot(page, shot):
     (15 s of virtual time: the 6 s replays hold their last frame); returns
     the image (BGR) and the browser's log.
 
+    WebGL runs on ANGLE's SwiftShader: with the older `--disable-gpu
+    --use-gl=swiftshader` the virtual time budget never ran out in 3 of 20
+    runs here (no screenshot, the browser idle until killed; seen twice in
+    CI), against none in 52 with ANGLE. Should a browser still hang, its
+    whole process group is killed and the screenshot taken again, once.
     Each call gets its own profile folder: with the shared default profile a
     second browser started while the first is still shutting down hands its
-    page to that dying process and waits forever (seen once in CI, a 120 s
-    timeout). /dev/shm is small in containers, hence the flag."""
-    profile = shot.with_name(shot.stem + "-profile")
-    browser = subprocess.run(
-        [
+    page to that dying process and waits forever. /dev/shm is small in
+    containers, hence the flag."""
+    for attempt in range(2):
+        profile = shot.with_name(f"{shot.stem}-profile-{attempt}")
+        command = [
             CHROMIUM,
             "--headless",
             "--no-sandbox",
@@ -61,8 +68,7 @@ def _screenshot(page, shot):
             "--no-first-run",
             "--no-default-browser-check",
             "--disable-dev-shm-usage",
-            "--disable-gpu",
-            "--use-gl=swiftshader",
+            "--use-angle=swiftshader",
             "--enable-unsafe-swiftshader",
             "--window-size=900,700",
             "--virtual-time-budget=15000",
@@ -70,13 +76,23 @@ def _screenshot(page, shot):
             "--v=0",
             f"--screenshot={shot}",
             page.as_uri(),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert shot.is_file(), browser.stderr[-2000:]
-    return cv2.imread(str(shot)), browser.stderr
+        ]
+        browser = subprocess.Popen(
+            command,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            start_new_session=True,
+        )
+        try:
+            _, log = browser.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            os.killpg(browser.pid, signal.SIGKILL)
+            _, log = browser.communicate()
+            continue
+        break
+    assert shot.is_file(), log[-2000:]
+    return cv2.imread(str(shot)), log
 
 
 _NO_BROWSER = pytest.mark.skipif(
