@@ -150,8 +150,10 @@ class TractionAllocator:
         for t, low, high in zip(tau.tolist(), lower.tolist(), upper.tolist()):
             if not low - slack <= t <= high + slack:
                 return False
-        f = (F_tau @ tau + f0).tolist()
-        return all(abs(f_j) <= box for f_j, box in zip(f, self._box))
+        for f_j, box in zip((F_tau @ tau + f0).tolist(), self._box):
+            if not abs(f_j) <= box:
+                return False
+        return True
 
     def _min_norm(self, C, free, rhs):
         """The minimum-norm torques of the `free` wheels with C tau = rhs."""
@@ -209,7 +211,7 @@ class TractionAllocator:
             pinv = np.zeros((NUM_WHEELS, C.shape[0]))
             pinv[list(free)] = np.linalg.pinv(C[:, list(free)])
             self._pinv[key] = pinv
-        ux, uy, w = velocity
+        ux, uy, w = np.asarray(velocity).tolist()
         f0 = F_0 @ np.array([w * uy, w * ux, ux, uy, w])
         tau = pinv @ (d1 + d0)
         if self.within_limits(tau, F_tau, f0, lower, upper):

@@ -372,8 +372,6 @@ class NavigationFunctionController(LeafSystem):
         # Fault setups by belief, and by the raw fault inputs of _update.
         self._setups = {}
         self._setups_of_inputs = {}
-        self._grad = np.empty(3)
-        self._hess = np.empty((3, 3))
         self._pose = self.DeclareVectorInputPort("pose", 3)
         self._velocity = self.DeclareVectorInputPort("body_velocity", 3)
         self._faults = self.DeclareVectorInputPort("fault_state", 4)
@@ -460,46 +458,48 @@ class NavigationFunctionController(LeafSystem):
         gains = setup.gains
         k_nf = gains.k_nf
         c, s = math.cos(pose[2]), math.sin(pose[2])
-        _, grad, hess = setup.nf.value_gradient_hessian(pose, self._grad, self._hess)
-        g0, g1, g2 = grad.tolist()
-        (h00, h01, h02), (h10, h11, h12), (h20, h21, h22) = hess.tolist()
+        _, g0, g1, g2, h00, h01, h02, h11, h12, h22 = setup.nf.derivative_terms(pose)
         ux, uy, w = velocity.tolist()
         # q_dot = J_I V, and Hess phi q_dot.
         qx, qy = c * ux - s * uy, s * ux + c * uy
         hx = h00 * qx + h01 * qy + h02 * w
-        hy = h10 * qx + h11 * qy + h12 * w
-        hw = h20 * qx + h21 * qy + h22 * w
+        hy = h01 * qx + h11 * qy + h12 * w
+        hw = h02 * qx + h12 * qy + h22 * w
         # descent = -J_I^T grad phi; dJ_I^T/dtheta grad phi = (-s g0 + c g1,
         # -c g0 - s g1, 0).
-        descent = np.array([-(c * g0 + s * g1), -(-s * g0 + c * g1), -g2])
-        u_d = k_nf * descent
-        u_d_dot = np.array(
-            [
-                -k_nf * (w * (-s * g0 + c * g1) + (c * hx + s * hy)),
-                -k_nf * (w * (-c * g0 - s * g1) + (-s * hx + c * hy)),
-                -k_nf * hw,
-            ]
-        )
+        d0, d1, d2 = -(c * g0 + s * g1), -(-s * g0 + c * g1), -g2
+        # u_d = k_nf descent and its rate.
+        e0, e1, e2 = k_nf * d0, k_nf * d1, k_nf * d2
+        f0 = -k_nf * (w * (-s * g0 + c * g1) + (c * hx + s * hy))
+        f1 = -k_nf * (w * (-c * g0 - s * g1) + (-s * hx + c * hy))
+        f2 = -k_nf * hw
         on_lock = setup.on_lock
-        if on_lock is not None:
-            # The body velocity with this centre-of-mass velocity that keeps
-            # the locked wheel still (a constant linear map).
-            u_d, u_d_dot = on_lock @ u_d[:2], on_lock @ u_d_dot[:2]
-        u_d, u_d_dot = self._limit_speed(u_d, u_d_dot, w if setup.free_heading else 0.0)
-        if on_lock is not None:
-            accel = on_lock @ (u_d_dot + descent - gains.K * (velocity - u_d))[:2]
-            a0, a1, a2 = accel.tolist()
-        elif setup.steer:
-            accel = self._steer(setup.healthy, pose, velocity, u_d, u_d_dot)
-            a0, a1, a2 = accel.tolist()
-        else:
+        spin = w if setup.free_heading else 0.0
+        if (
+            on_lock is None
+            and not setup.steer
+            and self._within_speed_caps(e0, e1, e2, spin)
+        ):
             # u_d_dot + descent - K (V - u_d), elementwise as numpy would.
             K = gains.K
-            (e0, e1, e2), (f0, f1, f2) = u_d.tolist(), u_d_dot.tolist()
-            d0, d1, d2 = descent.tolist()
             a0 = f0 + d0 - K * (ux - e0)
             a1 = f1 + d1 - K * (uy - e1)
             a2 = f2 + d2 - K * (w - e2)
+        else:
+            descent = np.array((d0, d1, d2))
+            u_d, u_d_dot = np.array((e0, e1, e2)), np.array((f0, f1, f2))
+            if on_lock is not None:
+                # The body velocity with this centre-of-mass velocity that
+                # keeps the locked wheel still (a constant linear map).
+                u_d, u_d_dot = on_lock @ u_d[:2], on_lock @ u_d_dot[:2]
+            u_d, u_d_dot = self._limit_speed(u_d, u_d_dot, spin)
+            if on_lock is not None:
+                accel = on_lock @ (u_d_dot + descent - gains.K * (velocity - u_d))[:2]
+            elif setup.steer:
+                accel = self._steer(setup.healthy, pose, velocity, u_d, u_d_dot)
+            else:
+                accel = u_d_dot + descent - gains.K * (velocity - u_d)
+            a0, a1, a2 = accel.tolist()
         demand = setup.demand_map @ np.array((a0, a1, a2, ux, uy, w, w * uy, w * ux))
         if not math.isfinite(demand.sum()):
             # Outside the free space (a collision) phi is undefined: stop
@@ -566,6 +566,16 @@ class NavigationFunctionController(LeafSystem):
             lower=-upper,
             upper=upper,
         )
+
+    def _within_speed_caps(self, ux, uy, w, spin) -> bool:
+        """True when :meth:`_limit_speed` leaves the body velocity (ux, uy,
+        w) as it is: within the speed limit, and every wheel (turning with
+        `spin` besides) within the wheel-speed cap (bounded above by
+        (|ux| + |uy| + (a + b)(|w| + |spin|)) / r)."""
+        if math.hypot(ux, uy) > self._config.max_speed_mps:
+            return False
+        bound = abs(ux) + abs(uy) + self._lever * (abs(w) + abs(spin))
+        return bound / self._model.params.wheel_radius_m <= self._wheel_speed_cap
 
     def _limit_speed(self, u_d, u_d_dot, spin: float = 0.0):
         """u_d scaled down to the speed limit and then to the wheel-speed

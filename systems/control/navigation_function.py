@@ -390,8 +390,24 @@ class NavigationFunction:
         """phi, its gradient (3,) and Hessian (3, 3) at q, sharing all intermediates.
 
         ``grad_out`` / ``hess_out`` (float arrays of shape (3,) and (3, 3)) may be given
-        to avoid allocating in a control loop; they are filled and returned.
+        to avoid allocating; they are filled and returned.
         """
+        phi, g0, g1, g2, h00, h01, h02, h11, h12, h22 = self.derivative_terms(q)
+        grad = grad_out if grad_out is not None else np.empty(3)
+        grad[0], grad[1], grad[2] = g0, g1, g2
+        hess = hess_out if hess_out is not None else np.empty((3, 3))
+        hess[0, 0] = h00
+        hess[1, 1] = h11
+        hess[2, 2] = h22
+        hess[0, 1] = hess[1, 0] = h01
+        hess[0, 2] = hess[2, 0] = h02
+        hess[1, 2] = hess[2, 1] = h12
+        return phi, grad, hess
+
+    def derivative_terms(self, q: Sequence[float]) -> tuple[float, ...]:
+        """:meth:`value_gradient_hessian` on Python floats, for a control loop:
+        (phi, phi_x, phi_y, phi_theta, then the Hessian's upper triangle
+        h_xx, h_xy, h_xtheta, h_yy, h_ytheta, h_thetatheta)."""
         x = float(q[0])
         y = float(q[1])
         gamma, dx, dy, e = self._gamma(q)
@@ -448,10 +464,9 @@ class NavigationFunction:
 
         # grad(phi) = s**(-1/k) grad(gamma) - (gamma/k) s**(-1/k-1) grad(s)
         c_s = gamma * inv_k * u
-        grad = grad_out if grad_out is not None else np.empty(3)
-        grad[0] = sinv * g0 - c_s * d0
-        grad[1] = sinv * g1 - c_s * d1
-        grad[2] = sinv * g2 - c_s * d2
+        phi_x = sinv * g0 - c_s * d0
+        phi_y = sinv * g1 - c_s * d1
+        phi_theta = sinv * g2 - c_s * d2
 
         # Hess(phi) = A Hg - B (g d' + d g') + C d d' - D g g' - c_s Hb
         A = sinv - gk * u
@@ -464,14 +479,7 @@ class NavigationFunction:
         h01 = -B * (g0 * d1 + d0 * g1) + C * d0 * d1 - D * g0 * g1 - c_s * Hxy
         h02 = -B * (g0 * d2 + d0 * g2) + C * d0 * d2 - D * g0 * g2
         h12 = -B * (g1 * d2 + d1 * g2) + C * d1 * d2 - D * g1 * g2
-        hess = hess_out if hess_out is not None else np.empty((3, 3))
-        hess[0, 0] = h00
-        hess[1, 1] = h11
-        hess[2, 2] = h22
-        hess[0, 1] = hess[1, 0] = h01
-        hess[0, 2] = hess[2, 0] = h02
-        hess[1, 2] = hess[2, 1] = h12
-        return phi, grad, hess
+        return phi, phi_x, phi_y, phi_theta, h00, h01, h02, h11, h12, h22
 
     def __repr__(self) -> str:
         return (
