@@ -19,7 +19,7 @@ from pydrake.systems.framework import (
     InputPort,
     OutputPort,
 )
-from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
+from pydrake.systems.primitives import LogVectorOutput, Multiplexer, VectorLogSink
 
 from diagrams.analysis.logs import Logs
 from diagrams.scenario import (
@@ -243,38 +243,51 @@ def exported_outputs(diagram: Diagram) -> dict[str, OutputPort]:
     }
 
 
+@dataclasses.dataclass(frozen=True)
+class PortLogs:
+    """What :func:`collect_logs` added: one ``VectorLogSink`` behind a
+    ``Multiplexer`` of the logged ports, and where each port's entries sit
+    in its samples. (A logger per port costs a publish event per port and
+    sample, and the simulator asks each for its next event time at every
+    step: 4 % of a closed loop's instructions, of the 12 % its logging
+    takes.)"""
+
+    logger: VectorLogSink
+    columns: dict[str, slice]
+
+
 def collect_logs(
     builder: DiagramBuilder,
     ports: Mapping[str, OutputPort],
     period_s: float | None,
-) -> dict[str, VectorLogSink]:
-    """A logger per port: every `period_s` seconds, or with None at every
-    integrator step (and so at every mode switch)."""
+) -> PortLogs:
+    """Logs the vector `ports` (by name): every `period_s` seconds, or with
+    None at every integrator step (and so at every mode switch)."""
+    columns, start = {}, 0
+    for name, port in ports.items():
+        columns[name] = slice(start, start + port.size())
+        start += port.size()
+    stack = builder.AddSystem(Multiplexer([port.size() for port in ports.values()]))
+    for i, port in enumerate(ports.values()):
+        builder.Connect(port, stack.get_input_port(i))
     kwargs = {} if period_s is None else {"publish_period": period_s}
-    return {
-        name: LogVectorOutput(port, builder, **kwargs) for name, port in ports.items()
-    }
+    return PortLogs(
+        LogVectorOutput(stack.get_output_port(), builder, **kwargs), columns
+    )
 
 
-def log_final_sample(simulator, loggers: Mapping[str, VectorLogSink]):
-    """Adds to each logger a sample at the simulator's current time (unless
-    it holds one there already): the end of a run stopped between two log
-    periods."""
+def log_final_sample(simulator, logs: PortLogs):
+    """Adds a sample at the simulator's current time (unless the log holds
+    one there already): the end of a run stopped between two log periods."""
     root = simulator.get_context()
-    now = root.get_time()
-    for logger in loggers.values():
-        times = logger.FindLog(root).sample_times()
-        if times.size == 0 or times[-1] < now:
-            logger.ForcedPublish(logger.GetMyContextFromRoot(root))
+    times = logs.logger.FindLog(root).sample_times()
+    if times.size == 0 or times[-1] < root.get_time():
+        logs.logger.ForcedPublish(logs.logger.GetMyContextFromRoot(root))
 
 
-def read_logs(
-    loggers: Mapping[str, VectorLogSink], root_context: Context, **records
-) -> Logs:
+def read_logs(logs: PortLogs, root_context: Context, **records) -> Logs:
     """The logged signals (time-major) of a simulation, with `records`."""
-    signals, time = {}, None
-    for name, logger in loggers.items():
-        log = logger.FindLog(root_context)
-        time = log.sample_times() if time is None else time
-        signals[name] = log.data().T.copy()
-    return Logs(time, signals, dict(records))
+    log = logs.logger.FindLog(root_context)
+    data = log.data()
+    signals = {name: data[rows].T.copy() for name, rows in logs.columns.items()}
+    return Logs(log.sample_times(), signals, dict(records))
