@@ -95,23 +95,32 @@ def detect_marker(
 
 def _bilinear(gray: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Bilinear samples of a 2D image at float pixel coordinates (in range)."""
-    u0 = np.floor(u).astype(np.intp)
-    v0 = np.floor(v).astype(np.intp)
-    fu = u - u0
-    fv = v - v0
-    # The four neighbours by flat index (cheaper than 2D fancy indexing).
+    return _bilinear_uv(gray, np.stack([u, v], dtype=np.float64))
+
+
+def _bilinear_uv(gray: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """:func:`_bilinear` at the points ``uv`` (2, ...), float64: u and v
+    stacked, so that each step is one array operation for both."""
+    whole = np.floor(uv)
+    frac = uv - whole
+    rest = 1.0 - frac
+    # The four neighbours by flat index (cheaper than 2D fancy indexing); the
+    # integer index computed in floating point, exactly.
     width = gray.shape[1]
     flat = gray.ravel()
-    k = v0 * width + u0
-    p00, p01 = flat[k], flat[k + 1]
+    k = (whole[1] * width + whole[0]).astype(np.intp)
+    p00, p01 = flat.take(k), flat.take(k + 1)
     k += width
-    p10, p11 = flat[k], flat[k + 1]
-    gu = 1.0 - fu
-    return (p00 * gu + p01 * fu) * (1.0 - fv) + (p10 * gu + p11 * fu) * fv
+    p10, p11 = flat.take(k), flat.take(k + 1)
+    fu, fv = frac
+    gu, gv = rest
+    return (p00 * gu + p01 * fu) * gv + (p10 * gu + p11 * fu) * fv
 
 
 #: Each corner's next and previous one (np.roll by -1 and +1 over 4 rows).
-_NEXT, _PREV = [1, 2, 3, 0], [3, 0, 1, 2]
+_NEXT, _PREV = np.array([1, 2, 3, 0]), np.array([3, 0, 1, 2])
+#: A direction (x, y) times this, reversed, is its normal (y, -x).
+_FLIP = np.array([1.0, -1.0])
 
 
 def _row_medians(rows: np.ndarray) -> np.ndarray:
@@ -131,6 +140,15 @@ def _fractions(count: int) -> np.ndarray:
     frac = np.linspace(0.0, 1.0, count)
     frac.flags.writeable = False
     return frac
+
+
+@lru_cache(maxsize=64)
+def _profile_steps(count: int, step: float) -> np.ndarray:
+    """step * (np.arange(count) + 0.5), read-only (a profile's samples from
+    its start)."""
+    steps = step * (np.arange(count) + 0.5)
+    steps.flags.writeable = False
+    return steps
 
 
 def refine_corners_with_edges(
@@ -181,42 +199,41 @@ def refine_corners_with_edges(
         a = refined
         sides = refined[_NEXT] - a
         lengths = np.hypot(sides[:, 0], sides[:, 1])
-        if lengths.min() < 2.0 * cells:
+        shortest = lengths.min()
+        if shortest < 2.0 * cells:
             return None
         d = sides / lengths[:, None]
-        n = d[:, ::-1] * [1.0, -1.0]  # outward normal (image cw order)
+        n = d[:, ::-1] * _FLIP  # outward normal (image cw order)
         cell_px = lengths.sum() / 4 / cells
         half = min(max(0.6 * cell_px, 1.0), 4.0)  # profile half-length [px]
         step = 0.25
-        offsets = -half + step * (np.arange(int(round(2 * half / step))) + 0.5)
+        offsets = -half + _profile_steps(int(round(2 * half / step)), step)
         margin = half + 1.5
-        count = max(4, int(lengths.min() - 2 * margin))
+        count = max(4, int(shortest - 2 * margin))
         frac = _fractions(count)
         along = margin + frac[None, :] * (lengths[:, None] - 2 * margin)  # (4, m)
-        # Sample points (4, m, k).
-        pu = (
-            a[:, 0, None, None]
-            + along[:, :, None] * d[:, 0, None, None]
-            + offsets[None, None, :] * n[:, 0, None, None]
+        # Sample points (2, 4, m, k): u and v.
+        uv = (
+            a.T[:, :, None, None]
+            + along[None, :, :, None] * d.T[:, :, None, None]
+            + offsets * n.T[:, :, None, None]
         )
-        pv = (
-            a[:, 1, None, None]
-            + along[:, :, None] * d[:, 1, None, None]
-            + offsets[None, None, :] * n[:, 1, None, None]
-        )
-        if pu.min() < 0 or pv.min() < 0 or pu.max() >= w - 1 or pv.max() >= h - 1:
+        if uv.min() < 0 or uv[0].max() >= w - 1 or uv[1].max() >= h - 1:
             return None
-        profiles = _bilinear(gray, pu, pv)
+        profiles = _bilinear_uv(gray, uv)
+        # The dark and bright ends of the profiles (4 rows each), in one
+        # partition.
         k_end = max(1, len(offsets) // 6)
-        lo = _row_medians(profiles[:, :, :k_end].reshape(4, -1))
-        hi = _row_medians(profiles[:, :, -k_end:].reshape(4, -1))
+        ends = np.concatenate([profiles[:, :, :k_end], profiles[:, :, -k_end:]])
+        levels = _row_medians(ends.reshape(8, -1))
+        lo, hi = levels[:4], levels[4:]
         contrast = hi - lo
         if contrast.min() < 20.0:
             return None
-        dark = np.minimum(
-            np.maximum((hi[:, None, None] - profiles) / contrast[:, None, None], 0.0),
-            1.0,
-        )
+        dark = np.subtract(hi[:, None, None], profiles, out=profiles)
+        dark /= contrast[:, None, None]
+        np.maximum(dark, 0.0, out=dark)
+        np.minimum(dark, 1.0, out=dark)
         edge = -half + step * dark.sum(axis=2)  # (4, m) offsets along n
         if undistort is not None and iteration == iterations - 1:
             # Edge points in ideal pixels; fit in the frame of the ideal
@@ -233,7 +250,7 @@ def refine_corners_with_edges(
             a, ideal_corners = ideal[4 * m : 4 * m + 4], ideal[4 * m + 4 :]
             sides = a[_NEXT] - a
             d = sides / np.hypot(sides[:, 0], sides[:, 1])[:, None]
-            n = d[:, ::-1] * [1.0, -1.0]
+            n = d[:, ::-1] * _FLIP
             rel = found - a[:, None, :]
             along = (rel * d[:, None, :]).sum(axis=2)
             edge = (rel * n[:, None, :]).sum(axis=2)
@@ -248,10 +265,9 @@ def refine_corners_with_edges(
         # Corner i = intersection of side i-1 and side i.
         p_prev, d_prev = points[_PREV], directions[_PREV]
         rhs = points - p_prev
-        det = d_prev[:, 0] * (-directions[:, 1]) - d_prev[:, 1] * (-directions[:, 0])
-        s_prev = (
-            rhs[:, 0] * (-directions[:, 1]) - rhs[:, 1] * (-directions[:, 0])
-        ) / det
+        minus_du, minus_dv = -directions[:, 0], -directions[:, 1]
+        det = d_prev[:, 0] * minus_dv - d_prev[:, 1] * minus_du
+        s_prev = (rhs[:, 0] * minus_dv - rhs[:, 1] * minus_du) / det
         refined = p_prev + s_prev[:, None] * d_prev
     corners = ideal_corners
     cell_px = np.hypot(*(corners[_NEXT] - corners).T).sum() / 4 / cells
