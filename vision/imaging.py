@@ -289,19 +289,27 @@ def undistort_pixels(pixels, K, distortion, *, iterations: int = 20) -> np.ndarr
     if not np.any(D):
         return p.copy()
     k1, k2, p1, p2, k3 = D.tolist()
+    # The constants as 0-d arrays: numpy multiplies an array by one of those
+    # almost twice as fast as by a Python float (the same arithmetic).
+    one, two = np.array(1.0), np.array(2.0)
+    two_k2, three_k3 = np.array(2.0 * k2), np.array(3.0 * k3)
+    two_p1, two_p2 = np.array(2.0 * p1), np.array(2.0 * p2)
+    six_p1, six_p2 = np.array(6.0 * p1), np.array(6.0 * p2)
+    k1, k2, p1, p2, k3 = (np.array(c) for c in (k1, k2, p1, p2, k3))
     x, y = xd.copy(), yd.copy()
     for _ in range(iterations):
         # _distort_normalized and its Jacobian, sharing the terms (the
         # Jacobian is symmetric: d xd / dy = d yd / dx).
         xx, yy, xy = x * x, y * y, x * y
         r2 = xx + yy
-        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        dradial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
-        ex = x * radial + 2.0 * p1 * xy + p2 * (r2 + 2.0 * xx) - xd
-        ey = y * radial + p1 * (r2 + 2.0 * yy) + 2.0 * p2 * xy - yd
-        j11 = radial + 2.0 * xx * dradial + 2.0 * p1 * y + 6.0 * p2 * x
-        j12 = 2.0 * xy * dradial + 2.0 * p1 * x + 2.0 * p2 * y
-        j22 = radial + 2.0 * yy * dradial + 6.0 * p1 * y + 2.0 * p2 * x
+        radial = one + r2 * (k1 + r2 * (k2 + r2 * k3))
+        dradial = k1 + r2 * (two_k2 + three_k3 * r2)  # d radial / d r2
+        xx2, yy2 = two * xx, two * yy
+        ex = x * radial + two_p1 * xy + p2 * (r2 + xx2) - xd
+        ey = y * radial + p1 * (r2 + yy2) + two_p2 * xy - yd
+        j11 = radial + xx2 * dradial + two_p1 * y + six_p2 * x
+        j12 = two * xy * dradial + two_p1 * x + two_p2 * y
+        j22 = radial + yy2 * dradial + six_p1 * y + two_p2 * x
         det = j11 * j22 - j12 * j12
         dx = (j22 * ex - j12 * ey) / det
         dy = (j11 * ey - j12 * ex) / det
