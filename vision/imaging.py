@@ -573,6 +573,13 @@ class ImagingModel(LeafSystem):
         self._full = (0, 0, w, h)
         self._changes_image = self.imaging.changes_image
         self._blur_margin = blur_margin_px(self.imaging)
+        # The exposure's and the noise's factors (float32 0-d arrays: numpy
+        # multiplies an array by one of those faster than by a scalar).
+        r = self.imaging
+        self._gain = np.array((r.white_level_dn - r.black_level_dn) / 255.0, np.float32)
+        self._black = np.array(r.black_level_dn, np.float32)
+        self._shot_factor = np.array(r.shot_noise_dn**2 / r.white_level_dn, np.float32)
+        self._read_variance = np.array(r.read_noise_dn**2, np.float32)
         K = camera_config.intrinsic_matrix()
         D = np.asarray(self.imaging.distortion, dtype=float)
         self._maps = (
@@ -704,16 +711,17 @@ class ImagingModel(LeafSystem):
             gray = cv2.GaussianBlur(gray, (0, 0), r.blur_sigma_px)
         gray = gray[sv0 - ev0 : sv1 - ev0, su0 - eu0 : su1 - eu0]
         # Exposure: rendered black and white -> black_level_dn, white_level_dn.
-        scale = (r.white_level_dn - r.black_level_dn) / 255.0
-        signal = gray * np.float32(scale) + np.float32(r.black_level_dn)
+        signal = gray * self._gain
+        signal += self._black
         if r.read_noise_dn > 0.0 or r.shot_noise_dn > 0.0:
             # Shot noise variance grows with the signal (Poisson in the
             # electrons): shot_noise_dn**2 at the white level.
-            variance = np.maximum(signal, 0.0) * np.float32(
-                r.shot_noise_dn**2 / r.white_level_dn
-            )
-            variance += np.float32(r.read_noise_dn**2)
-            signal += np.sqrt(variance) * self._noise(frame_index, (su0, sv0, su1, sv1))
+            variance = np.maximum(signal, 0.0)
+            variance *= self._shot_factor
+            variance += self._read_variance
+            deviation = np.sqrt(variance, out=variance)
+            deviation *= self._noise(frame_index, (su0, sv0, su1, sv1))
+            signal += deviation
         np.rint(signal, out=signal)
         np.clip(signal, 0.0, 255.0, out=signal)
         return signal.astype(np.uint8)
@@ -731,9 +739,13 @@ class ImagingModel(LeafSystem):
         base = self._noise_seed(frame_index)
         for j in range(j0, j1):
             row = _mix64(base ^ (j << 20))
+            # The generator fills a tile row by row: the rows of the tile
+            # down to the window's last one are the whole tile's (the rows
+            # above the window are drawn too, to advance the generator).
+            rows = min(T, v1 - j * T)
             for i in range(i0, i1):
                 cv2.setRNGSeed(_mix64(row ^ i) & 0x7FFFFFFF)
-                tile = noise[(j - j0) * T : (j - j0 + 1) * T, (i - i0) * T :][:, :T]
+                tile = noise[(j - j0) * T :, (i - i0) * T :][:rows, :T]
                 cv2.randn(tile, 0.0, 1.0)
         return noise[v0 - j0 * T : v1 - j0 * T, u0 - i0 * T : u1 - i0 * T]
 
@@ -769,14 +781,16 @@ class ImagingModel(LeafSystem):
             return
         region = gray[v0:v1, u0:u1]
         offset = np.array([u0, v0], dtype=float)
+        from_centre = offset - centre
         total = np.zeros_like(region)
+        M = np.empty((2, 3))
         for k in range(n):
             dt = exposure * ((k + 0.5) / n - 0.5)
             cw, sw = math.cos(w * dt), math.sin(w * dt)
             L = self._A @ np.array([[cw, -sw], [sw, cw]]) @ self._A_inv
             # q' = L (q + offset - centre) + centre + v_px dt - offset
-            t = L @ (offset - centre) + centre + v_px * dt - offset
-            M = np.column_stack([L, t]).astype(np.float64)
+            M[:, :2] = L
+            M[:, 2] = L @ from_centre + centre + v_px * dt - offset
             total += cv2.warpAffine(
                 region,
                 M,
@@ -784,7 +798,7 @@ class ImagingModel(LeafSystem):
                 flags=cv2.INTER_CUBIC,
                 borderMode=cv2.BORDER_REPLICATE,
             )
-        region[...] = total / np.float32(n)
+        np.divide(total, np.float32(n), out=region)
 
 
 def _project_pinhole(camera_config, points_W) -> np.ndarray:
