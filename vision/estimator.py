@@ -30,7 +30,7 @@ from systems.model.angles import rotation_2d, wrap_angle
 from systems.model.validation import check
 from vision.imaging import CameraCalibration
 from vision.marker import MarkerConfig, aruco_dictionary, marker_image
-from vision.scene import CameraConfig, backproject_to_plane, marker_plane_height_m
+from vision.scene import CameraConfig, backproject_rays, marker_plane_height_m
 
 # --------------------------------------------------------------------------
 # Detection and pose estimation (plain functions, usable without Drake).
@@ -128,10 +128,12 @@ def _row_medians(rows: np.ndarray) -> np.ndarray:
     (the mean of the two middle order statistics), without its wrappers."""
     n = rows.shape[1]
     half = n // 2
+    # A sort of these short rows is cheaper than np.partition's selection
+    # (the same order statistics).
+    ordered = np.sort(rows, axis=1)
     if n % 2:
-        return np.partition(rows, half, axis=1)[:, half]
-    middle = np.partition(rows, (half - 1, half), axis=1)
-    return (middle[:, half - 1] + middle[:, half]) / 2.0
+        return ordered[:, half]
+    return (ordered[:, half - 1] + ordered[:, half]) / 2.0
 
 
 @lru_cache(maxsize=64)
@@ -283,8 +285,13 @@ def fit_rigid_2d(model: np.ndarray, observed: np.ndarray):
     theta = atan2(sum m x o, sum m . o) over the centred point sets.
     """
     mc = model.mean(axis=0)
+    return _fit_rigid_2d_centred(model, mc, model - mc, observed)
+
+
+def _fit_rigid_2d_centred(model, mc, m, observed):
+    """:func:`fit_rigid_2d` with the model's mean ``mc`` and the centred
+    model ``m`` = model - mc given."""
     oc = observed.mean(axis=0)
-    m = model - mc
     o = observed - oc
     theta = math.atan2(
         float(np.sum(m[:, 0] * o[:, 1] - m[:, 1] * o[:, 0])),
@@ -307,10 +314,12 @@ class PlanarMarkerModel:
         self.plane_z = float(plane_z_m)
         self.corners_body = np.asarray(corners_body, dtype=float)
         self.X_WC = X_WC
+        self._body_mean = self.corners_body.mean(axis=0)
+        self._body_centred = self.corners_body - self._body_mean
 
     def backproject(self, corners_px: np.ndarray) -> np.ndarray:
         """World (x, y) of the pixels on the marker plane, (N, 2)."""
-        return backproject_to_plane(corners_px, self.K, self.X_WC, self.plane_z)
+        return backproject_rays(corners_px, self.K, self.R_WC, self.p_WC, self.plane_z)
 
     def project(self, points_xy: np.ndarray) -> np.ndarray:
         """Pixels (N, 2) of world points (x, y) on the marker plane."""
@@ -322,7 +331,12 @@ class PlanarMarkerModel:
     def pose(self, corners_px: np.ndarray):
         """Robot pose (x, y, theta) from the refined corners (TL, TR, BR, BL)
         and the rms fit residual on the plane [m]."""
-        theta, t, rms = fit_rigid_2d(self.corners_body, self.backproject(corners_px))
+        theta, t, rms = _fit_rigid_2d_centred(
+            self.corners_body,
+            self._body_mean,
+            self._body_centred,
+            self.backproject(corners_px),
+        )
         return np.array([t[0], t[1], theta]), rms
 
 

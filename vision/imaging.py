@@ -257,11 +257,15 @@ class ImagingConfig:
 
 
 def _distort_normalized(x, y, D):
-    k1, k2, p1, p2, k3 = D
+    k1, k2, p1, p2, k3 = (float(c) for c in D)
+    # The constants as 0-d arrays (see undistort_pixels).
+    one, two = np.array(1.0), np.array(2.0)
+    two_p1, two_p2 = np.array(2.0 * p1), np.array(2.0 * p2)
+    k1, k2, p1, p2, k3 = (np.array(c) for c in (k1, k2, p1, p2, k3))
     r2 = x * x + y * y
-    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    radial = one + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + two_p1 * x * y + p2 * (r2 + two * x * x)
+    yd = y * radial + p1 * (r2 + two * y * y) + two_p2 * x * y
     return xd, yd
 
 

@@ -238,16 +238,22 @@ def backproject_to_plane(
     pixels: np.ndarray, K: np.ndarray, X_WC: RigidTransform, z_m: float
 ) -> np.ndarray:
     """World (x, y) where the rays through ``pixels`` (N, 2) meet the plane z = z_m."""
-    pixels = np.asarray(pixels, dtype=float)
-    rays_C = np.column_stack(
-        [
-            (pixels[:, 0] - K[0, 2]) / K[0, 0],
-            (pixels[:, 1] - K[1, 2]) / K[1, 1],
-            np.ones(len(pixels)),
-        ]
+    return backproject_rays(
+        pixels, K, X_WC.rotation().matrix(), X_WC.translation(), z_m
     )
-    R = X_WC.rotation().matrix()
-    p = X_WC.translation()
+
+
+def backproject_rays(
+    pixels: np.ndarray, K: np.ndarray, R: np.ndarray, p: np.ndarray, z_m: float
+) -> np.ndarray:
+    """:func:`backproject_to_plane` with the camera pose X_WC given as its
+    rotation matrix ``R`` and translation ``p`` (read once by a caller that
+    back-projects every frame)."""
+    pixels = np.asarray(pixels, dtype=float)
+    rays_C = np.empty((len(pixels), 3))
+    rays_C[:, 0] = (pixels[:, 0] - K[0, 2]) / K[0, 0]
+    rays_C[:, 1] = (pixels[:, 1] - K[1, 2]) / K[1, 1]
+    rays_C[:, 2] = 1.0
     rays_W = rays_C @ R.T
     s = (z_m - p[2]) / rays_W[:, 2]
     return p[:2] + s[:, None] * rays_W[:, :2]
