@@ -114,7 +114,17 @@ def _bilinear_uv(gray: np.ndarray, uv: np.ndarray) -> np.ndarray:
     p10, p11 = flat.take(k), flat.take(k + 1)
     fu, fv = frac
     gu, gv = rest
-    return (p00 * gu + p01 * fu) * gv + (p10 * gu + p11 * fu) * fv
+    # (p00 gu + p01 fu) gv + (p10 gu + p11 fu) fv, in place.
+    p00 *= gu
+    p01 *= fu
+    p00 += p01
+    p00 *= gv
+    p10 *= gu
+    p11 *= fu
+    p10 += p11
+    p10 *= fv
+    p00 += p10
+    return p00
 
 
 #: Each corner's next and previous one (np.roll by -1 and +1 over 4 rows).
@@ -260,8 +270,14 @@ def refine_corners_with_edges(
         # means as numpy's (sum / count).
         along_mean = along.sum(axis=1) / count
         x = along - along_mean[:, None]
-        beta = (x * edge).sum(axis=1) / (x * x).sum(axis=1)
-        alpha = edge.sum(axis=1) / count - beta * along_mean
+        # The sums of x edge, x x and edge per side, in one reduction.
+        terms = np.empty((3,) + x.shape)
+        np.multiply(x, edge, out=terms[0])
+        np.multiply(x, x, out=terms[1])
+        terms[2] = edge
+        sum_xe, sum_xx, sum_e = terms.sum(axis=2)
+        beta = sum_xe / sum_xx
+        alpha = sum_e / count - beta * along_mean
         points = a + alpha[:, None] * n  # line point at along = 0
         directions = d + beta[:, None] * n
         # Corner i = intersection of side i-1 and side i.
