@@ -108,10 +108,11 @@ def _bilinear_uv(gray: np.ndarray, uv: np.ndarray) -> np.ndarray:
     # integer index computed in floating point, exactly.
     width = gray.shape[1]
     flat = gray.ravel()
+    right = flat[1:]  # right[k] = flat[k + 1]
     k = (whole[1] * width + whole[0]).astype(np.intp)
-    p00, p01 = flat.take(k), flat.take(k + 1)
+    p00, p01 = flat.take(k), right.take(k)
     k += width
-    p10, p11 = flat.take(k), flat.take(k + 1)
+    p10, p11 = flat.take(k), right.take(k)
     fu, fv = frac
     gu, gv = rest
     # (p00 gu + p01 fu) gv + (p10 gu + p11 fu) fv, in place.
