@@ -362,29 +362,48 @@ def render_window(camera_config, imaging: "ImagingConfig", window) -> tuple:
     kernel, mapped through the true lens (the bounding box of the
     distortion remap over it) and grown by :data:`_RENDER_MARGIN_PX`, within
     the frame."""
-    w, h = camera_config.width, camera_config.height
-    b = blur_margin_px(imaging)
-    u0, v0 = max(0, int(window[0]) - b), max(0, int(window[1]) - b)
-    u1, v1 = min(w, int(window[2]) + b), min(h, int(window[3]) + b)
-    D = np.asarray(imaging.value("distortion"), dtype=float)
-    if np.any(D):
-        map_u, map_v = _distortion_maps(
-            w, h, camera_config.intrinsic_matrix().tobytes(), D.tobytes()
+    return RenderWindows(camera_config, imaging)(window)
+
+
+class RenderWindows:
+    """:func:`render_window` for one camera and imaging, called per frame:
+    the frame size, the blur margin and the lens's remap maps are looked up
+    once."""
+
+    def __init__(self, camera_config, imaging: "ImagingConfig"):
+        self._size = (camera_config.width, camera_config.height)
+        self._blur_margin = blur_margin_px(imaging)
+        D = np.asarray(imaging.value("distortion"), dtype=float)
+        self._maps = (
+            _distortion_maps(
+                *self._size, camera_config.intrinsic_matrix().tobytes(), D.tobytes()
+            )
+            if np.any(D)
+            else None
         )
-        mu, mv = map_u[v0:v1, u0:u1], map_v[v0:v1, u0:u1]
-        # What lies beyond the rendered frame is its border, replicated.
-        u0 = min(max(math.floor(float(mu.min())), 0), w - 1)
-        u1 = max(min(math.ceil(float(mu.max())) + 1, w), u0 + 1)
-        v0 = min(max(math.floor(float(mv.min())), 0), h - 1)
-        v1 = max(min(math.ceil(float(mv.max())) + 1, h), v0 + 1)
-    m = _RENDER_MARGIN_PX
-    u0, v0, u1, v1 = max(0, u0 - m), max(0, v0 - m), min(w, u1 + m), min(h, v1 + m)
-    # Sizes rounded up to _RENDER_QUANTUM_PX: the renderer resizes its
-    # buffers when the size changes, which costs about 0.1 ms.
-    q = _RENDER_QUANTUM_PX
-    u0, u1 = _grow(u0, u1, -(-(u1 - u0) // q) * q, w)
-    v0, v1 = _grow(v0, v1, -(-(v1 - v0) // q) * q, h)
-    return (u0, v0, u1, v1)
+
+    def __call__(self, window) -> tuple:
+        """:func:`render_window` of the sensor window ``window``."""
+        w, h = self._size
+        b = self._blur_margin
+        u0, v0 = max(0, int(window[0]) - b), max(0, int(window[1]) - b)
+        u1, v1 = min(w, int(window[2]) + b), min(h, int(window[3]) + b)
+        if self._maps is not None:
+            map_u, map_v = self._maps
+            mu, mv = map_u[v0:v1, u0:u1], map_v[v0:v1, u0:u1]
+            # What lies beyond the rendered frame is its border, replicated.
+            u0 = min(max(math.floor(float(mu.min())), 0), w - 1)
+            u1 = max(min(math.ceil(float(mu.max())) + 1, w), u0 + 1)
+            v0 = min(max(math.floor(float(mv.min())), 0), h - 1)
+            v1 = max(min(math.ceil(float(mv.max())) + 1, h), v0 + 1)
+        m = _RENDER_MARGIN_PX
+        u0, v0, u1, v1 = max(0, u0 - m), max(0, v0 - m), min(w, u1 + m), min(h, v1 + m)
+        # Sizes rounded up to _RENDER_QUANTUM_PX: the renderer resizes its
+        # buffers when the size changes, which costs about 0.1 ms.
+        q = _RENDER_QUANTUM_PX
+        u0, u1 = _grow(u0, u1, -(-(u1 - u0) // q) * q, w)
+        v0, v1 = _grow(v0, v1, -(-(v1 - v0) // q) * q, h)
+        return (u0, v0, u1, v1)
 
 
 def _grow(lo: int, hi: int, size: int, limit: int) -> tuple:

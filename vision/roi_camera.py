@@ -53,7 +53,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem, ValueProducer
 from pydrake.systems.sensors import CameraInfo, ImageRgba8U
 
-from vision.imaging import ImagingConfig, render_window
+from vision.imaging import ImagingConfig, RenderWindows
 
 
 def window_camera(camera_config, window, plane_z_m: float):
@@ -151,6 +151,7 @@ class WindowRenderCamera(LeafSystem):
         self.plane_z_m = float(plane_z_m)
         self._parent = parent_frame
         self._cameras = WindowCameras(camera_config, self.plane_z_m)
+        self._render_window = RenderWindows(camera_config, self.imaging)
         self._full = (0, 0, camera_config.width, camera_config.height)
         self._query_port = self.DeclareAbstractInputPort(
             "query_object", AbstractValue.Make(QueryObject())
@@ -198,7 +199,7 @@ class WindowRenderCamera(LeafSystem):
                 sensor = self._full
         else:
             sensor = self._full
-        rendered = render_window(self.camera_config, self.imaging, sensor)
+        rendered = self._render_window(sensor)
         value.set_value((sensor, rendered))
 
     def _calc_window(self, context, output):
