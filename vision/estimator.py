@@ -128,8 +128,8 @@ def _bilinear_uv(gray: np.ndarray, uv: np.ndarray) -> np.ndarray:
     return p00
 
 
-#: Each corner's next and previous one (np.roll by -1 and +1 over 4 rows).
-_NEXT, _PREV = np.array([1, 2, 3, 0]), np.array([3, 0, 1, 2])
+#: Each corner's next one (np.roll by -1 over 4 rows).
+_NEXT = np.array([1, 2, 3, 0])
 #: A direction (x, y) times this, reversed, is its normal (y, -x).
 _FLIP = np.array([1.0, -1.0])
 
@@ -279,20 +279,40 @@ def refine_corners_with_edges(
         sum_xe, sum_xx, sum_e = terms.sum(axis=2)
         beta = sum_xe / sum_xx
         alpha = sum_e / count - beta * along_mean
-        points = a + alpha[:, None] * n  # line point at along = 0
-        directions = d + beta[:, None] * n
-        # Corner i = intersection of side i-1 and side i.
-        p_prev, d_prev = points[_PREV], directions[_PREV]
-        rhs = points - p_prev
-        minus_du, minus_dv = -directions[:, 0], -directions[:, 1]
-        det = d_prev[:, 0] * minus_dv - d_prev[:, 1] * minus_du
-        s_prev = (rhs[:, 0] * minus_dv - rhs[:, 1] * minus_du) / det
-        refined = p_prev + s_prev[:, None] * d_prev
+        refined = _intersect_sides(a, d, n, alpha, beta)
+        if refined is None:
+            return None
     corners = ideal_corners
     cell_px = np.hypot(*(corners[_NEXT] - corners).T).sum() / 4 / cells
     if np.hypot(*(refined - corners).T).max() > max_shift_cells * cell_px:
         return None
     return refined
+
+
+def _intersect_sides(a, d, n, alpha, beta) -> np.ndarray | None:
+    """The corners (4, 2) where the fitted lines of neighbouring sides meet
+    (corner i: sides i - 1 and i), or None if two are parallel. Side i's
+    line: the point a_i + alpha_i n_i (at along = 0), the direction
+    d_i + beta_i n_i. In Python floats: for four corners that is cheaper
+    than numpy's calls, with the same IEEE operations in the same order."""
+    lines = [
+        (au + al * nu, av + al * nv, du + be * nu, dv + be * nv)
+        for (au, av), (du, dv), (nu, nv), al, be in zip(
+            a.tolist(), d.tolist(), n.tolist(), alpha.tolist(), beta.tolist()
+        )
+    ]
+    corners = []
+    qu, qv, eu, ev = lines[-1]  # side i - 1
+    for pu, pv, du, dv in lines:
+        # p_prev + s (d_prev) = p + t d, by Cramer's rule for s.
+        minus_du, minus_dv = -du, -dv
+        det = eu * minus_dv - ev * minus_du
+        if det == 0.0:
+            return None
+        s = ((pu - qu) * minus_dv - (pv - qv) * minus_du) / det
+        corners.append((qu + s * eu, qv + s * ev))
+        qu, qv, eu, ev = pu, pv, du, dv
+    return np.array(corners)
 
 
 def fit_rigid_2d(model: np.ndarray, observed: np.ndarray):
