@@ -30,7 +30,7 @@ from systems.model.angles import rotation_2d, wrap_angle
 from systems.model.validation import check
 from vision.imaging import CameraCalibration
 from vision.marker import MarkerConfig, aruco_dictionary, marker_image
-from vision.scene import CameraConfig, backproject_to_plane, marker_plane_height_m
+from vision.scene import CameraConfig, backproject_rays, marker_plane_height_m
 
 # --------------------------------------------------------------------------
 # Detection and pose estimation (plain functions, usable without Drake).
@@ -95,23 +95,43 @@ def detect_marker(
 
 def _bilinear(gray: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Bilinear samples of a 2D image at float pixel coordinates (in range)."""
-    u0 = np.floor(u).astype(np.intp)
-    v0 = np.floor(v).astype(np.intp)
-    fu = u - u0
-    fv = v - v0
-    # The four neighbours by flat index (cheaper than 2D fancy indexing).
+    return _bilinear_uv(gray, np.stack([u, v], dtype=np.float64))
+
+
+def _bilinear_uv(gray: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """:func:`_bilinear` at the points ``uv`` (2, ...), float64: u and v
+    stacked, so that each step is one array operation for both."""
+    whole = np.floor(uv)
+    frac = uv - whole
+    rest = 1.0 - frac
+    # The four neighbours by flat index (cheaper than 2D fancy indexing); the
+    # integer index computed in floating point, exactly.
     width = gray.shape[1]
     flat = gray.ravel()
-    k = v0 * width + u0
-    p00, p01 = flat[k], flat[k + 1]
+    right = flat[1:]  # right[k] = flat[k + 1]
+    k = (whole[1] * width + whole[0]).astype(np.intp)
+    p00, p01 = flat.take(k), right.take(k)
     k += width
-    p10, p11 = flat[k], flat[k + 1]
-    gu = 1.0 - fu
-    return (p00 * gu + p01 * fu) * (1.0 - fv) + (p10 * gu + p11 * fu) * fv
+    p10, p11 = flat.take(k), right.take(k)
+    fu, fv = frac
+    gu, gv = rest
+    # (p00 gu + p01 fu) gv + (p10 gu + p11 fu) fv, in place.
+    p00 *= gu
+    p01 *= fu
+    p00 += p01
+    p00 *= gv
+    p10 *= gu
+    p11 *= fu
+    p10 += p11
+    p10 *= fv
+    p00 += p10
+    return p00
 
 
-#: Each corner's next and previous one (np.roll by -1 and +1 over 4 rows).
-_NEXT, _PREV = [1, 2, 3, 0], [3, 0, 1, 2]
+#: Each corner's next one (np.roll by -1 over 4 rows).
+_NEXT = np.array([1, 2, 3, 0])
+#: A direction (x, y) times this, reversed, is its normal (y, -x).
+_FLIP = np.array([1.0, -1.0])
 
 
 def _row_medians(rows: np.ndarray) -> np.ndarray:
@@ -119,10 +139,12 @@ def _row_medians(rows: np.ndarray) -> np.ndarray:
     (the mean of the two middle order statistics), without its wrappers."""
     n = rows.shape[1]
     half = n // 2
+    # A sort of these short rows is cheaper than np.partition's selection
+    # (the same order statistics).
+    ordered = np.sort(rows, axis=1)
     if n % 2:
-        return np.partition(rows, half, axis=1)[:, half]
-    middle = np.partition(rows, (half - 1, half), axis=1)
-    return (middle[:, half - 1] + middle[:, half]) / 2.0
+        return ordered[:, half]
+    return (ordered[:, half - 1] + ordered[:, half]) / 2.0
 
 
 @lru_cache(maxsize=64)
@@ -131,6 +153,15 @@ def _fractions(count: int) -> np.ndarray:
     frac = np.linspace(0.0, 1.0, count)
     frac.flags.writeable = False
     return frac
+
+
+@lru_cache(maxsize=64)
+def _profile_steps(count: int, step: float) -> np.ndarray:
+    """step * (np.arange(count) + 0.5), read-only (a profile's samples from
+    its start)."""
+    steps = step * (np.arange(count) + 0.5)
+    steps.flags.writeable = False
+    return steps
 
 
 def refine_corners_with_edges(
@@ -181,42 +212,41 @@ def refine_corners_with_edges(
         a = refined
         sides = refined[_NEXT] - a
         lengths = np.hypot(sides[:, 0], sides[:, 1])
-        if lengths.min() < 2.0 * cells:
+        shortest = lengths.min()
+        if shortest < 2.0 * cells:
             return None
         d = sides / lengths[:, None]
-        n = d[:, ::-1] * [1.0, -1.0]  # outward normal (image cw order)
+        n = d[:, ::-1] * _FLIP  # outward normal (image cw order)
         cell_px = lengths.sum() / 4 / cells
         half = min(max(0.6 * cell_px, 1.0), 4.0)  # profile half-length [px]
         step = 0.25
-        offsets = -half + step * (np.arange(int(round(2 * half / step))) + 0.5)
+        offsets = -half + _profile_steps(int(round(2 * half / step)), step)
         margin = half + 1.5
-        count = max(4, int(lengths.min() - 2 * margin))
+        count = max(4, int(shortest - 2 * margin))
         frac = _fractions(count)
         along = margin + frac[None, :] * (lengths[:, None] - 2 * margin)  # (4, m)
-        # Sample points (4, m, k).
-        pu = (
-            a[:, 0, None, None]
-            + along[:, :, None] * d[:, 0, None, None]
-            + offsets[None, None, :] * n[:, 0, None, None]
+        # Sample points (2, 4, m, k): u and v.
+        uv = (
+            a.T[:, :, None, None]
+            + along[None, :, :, None] * d.T[:, :, None, None]
+            + offsets * n.T[:, :, None, None]
         )
-        pv = (
-            a[:, 1, None, None]
-            + along[:, :, None] * d[:, 1, None, None]
-            + offsets[None, None, :] * n[:, 1, None, None]
-        )
-        if pu.min() < 0 or pv.min() < 0 or pu.max() >= w - 1 or pv.max() >= h - 1:
+        if uv.min() < 0 or uv[0].max() >= w - 1 or uv[1].max() >= h - 1:
             return None
-        profiles = _bilinear(gray, pu, pv)
+        profiles = _bilinear_uv(gray, uv)
+        # The dark and bright ends of the profiles (4 rows each), in one
+        # partition.
         k_end = max(1, len(offsets) // 6)
-        lo = _row_medians(profiles[:, :, :k_end].reshape(4, -1))
-        hi = _row_medians(profiles[:, :, -k_end:].reshape(4, -1))
+        ends = np.concatenate([profiles[:, :, :k_end], profiles[:, :, -k_end:]])
+        levels = _row_medians(ends.reshape(8, -1))
+        lo, hi = levels[:4], levels[4:]
         contrast = hi - lo
         if contrast.min() < 20.0:
             return None
-        dark = np.minimum(
-            np.maximum((hi[:, None, None] - profiles) / contrast[:, None, None], 0.0),
-            1.0,
-        )
+        dark = np.subtract(hi[:, None, None], profiles, out=profiles)
+        dark /= contrast[:, None, None]
+        np.maximum(dark, 0.0, out=dark)
+        np.minimum(dark, 1.0, out=dark)
         edge = -half + step * dark.sum(axis=2)  # (4, m) offsets along n
         if undistort is not None and iteration == iterations - 1:
             # Edge points in ideal pixels; fit in the frame of the ideal
@@ -233,7 +263,7 @@ def refine_corners_with_edges(
             a, ideal_corners = ideal[4 * m : 4 * m + 4], ideal[4 * m + 4 :]
             sides = a[_NEXT] - a
             d = sides / np.hypot(sides[:, 0], sides[:, 1])[:, None]
-            n = d[:, ::-1] * [1.0, -1.0]
+            n = d[:, ::-1] * _FLIP
             rel = found - a[:, None, :]
             along = (rel * d[:, None, :]).sum(axis=2)
             edge = (rel * n[:, None, :]).sum(axis=2)
@@ -241,23 +271,48 @@ def refine_corners_with_edges(
         # means as numpy's (sum / count).
         along_mean = along.sum(axis=1) / count
         x = along - along_mean[:, None]
-        beta = (x * edge).sum(axis=1) / (x * x).sum(axis=1)
-        alpha = edge.sum(axis=1) / count - beta * along_mean
-        points = a + alpha[:, None] * n  # line point at along = 0
-        directions = d + beta[:, None] * n
-        # Corner i = intersection of side i-1 and side i.
-        p_prev, d_prev = points[_PREV], directions[_PREV]
-        rhs = points - p_prev
-        det = d_prev[:, 0] * (-directions[:, 1]) - d_prev[:, 1] * (-directions[:, 0])
-        s_prev = (
-            rhs[:, 0] * (-directions[:, 1]) - rhs[:, 1] * (-directions[:, 0])
-        ) / det
-        refined = p_prev + s_prev[:, None] * d_prev
+        # The sums of x edge, x x and edge per side, in one reduction.
+        terms = np.empty((3,) + x.shape)
+        np.multiply(x, edge, out=terms[0])
+        np.multiply(x, x, out=terms[1])
+        terms[2] = edge
+        sum_xe, sum_xx, sum_e = terms.sum(axis=2)
+        beta = sum_xe / sum_xx
+        alpha = sum_e / count - beta * along_mean
+        refined = _intersect_sides(a, d, n, alpha, beta)
+        if refined is None:
+            return None
     corners = ideal_corners
     cell_px = np.hypot(*(corners[_NEXT] - corners).T).sum() / 4 / cells
     if np.hypot(*(refined - corners).T).max() > max_shift_cells * cell_px:
         return None
     return refined
+
+
+def _intersect_sides(a, d, n, alpha, beta) -> np.ndarray | None:
+    """The corners (4, 2) where the fitted lines of neighbouring sides meet
+    (corner i: sides i - 1 and i), or None if two are parallel. Side i's
+    line: the point a_i + alpha_i n_i (at along = 0), the direction
+    d_i + beta_i n_i. In Python floats: for four corners that is cheaper
+    than numpy's calls, with the same IEEE operations in the same order."""
+    lines = [
+        (au + al * nu, av + al * nv, du + be * nu, dv + be * nv)
+        for (au, av), (du, dv), (nu, nv), al, be in zip(
+            a.tolist(), d.tolist(), n.tolist(), alpha.tolist(), beta.tolist()
+        )
+    ]
+    corners = []
+    qu, qv, eu, ev = lines[-1]  # side i - 1
+    for pu, pv, du, dv in lines:
+        # p_prev + s (d_prev) = p + t d, by Cramer's rule for s.
+        minus_du, minus_dv = -du, -dv
+        det = eu * minus_dv - ev * minus_du
+        if det == 0.0:
+            return None
+        s = ((pu - qu) * minus_dv - (pv - qv) * minus_du) / det
+        corners.append((qu + s * eu, qv + s * ev))
+        qu, qv, eu, ev = pu, pv, du, dv
+    return np.array(corners)
 
 
 def fit_rigid_2d(model: np.ndarray, observed: np.ndarray):
@@ -267,8 +322,13 @@ def fit_rigid_2d(model: np.ndarray, observed: np.ndarray):
     theta = atan2(sum m x o, sum m . o) over the centred point sets.
     """
     mc = model.mean(axis=0)
+    return _fit_rigid_2d_centred(model, mc, model - mc, observed)
+
+
+def _fit_rigid_2d_centred(model, mc, m, observed):
+    """:func:`fit_rigid_2d` with the model's mean ``mc`` and the centred
+    model ``m`` = model - mc given."""
     oc = observed.mean(axis=0)
-    m = model - mc
     o = observed - oc
     theta = math.atan2(
         float(np.sum(m[:, 0] * o[:, 1] - m[:, 1] * o[:, 0])),
@@ -291,10 +351,12 @@ class PlanarMarkerModel:
         self.plane_z = float(plane_z_m)
         self.corners_body = np.asarray(corners_body, dtype=float)
         self.X_WC = X_WC
+        self._body_mean = self.corners_body.mean(axis=0)
+        self._body_centred = self.corners_body - self._body_mean
 
     def backproject(self, corners_px: np.ndarray) -> np.ndarray:
         """World (x, y) of the pixels on the marker plane, (N, 2)."""
-        return backproject_to_plane(corners_px, self.K, self.X_WC, self.plane_z)
+        return backproject_rays(corners_px, self.K, self.R_WC, self.p_WC, self.plane_z)
 
     def project(self, points_xy: np.ndarray) -> np.ndarray:
         """Pixels (N, 2) of world points (x, y) on the marker plane."""
@@ -306,7 +368,12 @@ class PlanarMarkerModel:
     def pose(self, corners_px: np.ndarray):
         """Robot pose (x, y, theta) from the refined corners (TL, TR, BR, BL)
         and the rms fit residual on the plane [m]."""
-        theta, t, rms = fit_rigid_2d(self.corners_body, self.backproject(corners_px))
+        theta, t, rms = _fit_rigid_2d_centred(
+            self.corners_body,
+            self._body_mean,
+            self._body_centred,
+            self.backproject(corners_px),
+        )
         return np.array([t[0], t[1], theta]), rms
 
 

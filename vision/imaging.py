@@ -257,11 +257,15 @@ class ImagingConfig:
 
 
 def _distort_normalized(x, y, D):
-    k1, k2, p1, p2, k3 = D
+    k1, k2, p1, p2, k3 = (float(c) for c in D)
+    # The constants as 0-d arrays (see undistort_pixels).
+    one, two = np.array(1.0), np.array(2.0)
+    two_p1, two_p2 = np.array(2.0 * p1), np.array(2.0 * p2)
+    k1, k2, p1, p2, k3 = (np.array(c) for c in (k1, k2, p1, p2, k3))
     r2 = x * x + y * y
-    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    radial = one + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + two_p1 * x * y + p2 * (r2 + two * x * x)
+    yd = y * radial + p1 * (r2 + two * y * y) + two_p2 * x * y
     return xd, yd
 
 
@@ -289,19 +293,27 @@ def undistort_pixels(pixels, K, distortion, *, iterations: int = 20) -> np.ndarr
     if not np.any(D):
         return p.copy()
     k1, k2, p1, p2, k3 = D.tolist()
+    # The constants as 0-d arrays: numpy multiplies an array by one of those
+    # almost twice as fast as by a Python float (the same arithmetic).
+    one, two = np.array(1.0), np.array(2.0)
+    two_k2, three_k3 = np.array(2.0 * k2), np.array(3.0 * k3)
+    two_p1, two_p2 = np.array(2.0 * p1), np.array(2.0 * p2)
+    six_p1, six_p2 = np.array(6.0 * p1), np.array(6.0 * p2)
+    k1, k2, p1, p2, k3 = (np.array(c) for c in (k1, k2, p1, p2, k3))
     x, y = xd.copy(), yd.copy()
     for _ in range(iterations):
         # _distort_normalized and its Jacobian, sharing the terms (the
         # Jacobian is symmetric: d xd / dy = d yd / dx).
         xx, yy, xy = x * x, y * y, x * y
         r2 = xx + yy
-        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        dradial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
-        ex = x * radial + 2.0 * p1 * xy + p2 * (r2 + 2.0 * xx) - xd
-        ey = y * radial + p1 * (r2 + 2.0 * yy) + 2.0 * p2 * xy - yd
-        j11 = radial + 2.0 * xx * dradial + 2.0 * p1 * y + 6.0 * p2 * x
-        j12 = 2.0 * xy * dradial + 2.0 * p1 * x + 2.0 * p2 * y
-        j22 = radial + 2.0 * yy * dradial + 6.0 * p1 * y + 2.0 * p2 * x
+        radial = one + r2 * (k1 + r2 * (k2 + r2 * k3))
+        dradial = k1 + r2 * (two_k2 + three_k3 * r2)  # d radial / d r2
+        xx2, yy2 = two * xx, two * yy
+        ex = x * radial + two_p1 * xy + p2 * (r2 + xx2) - xd
+        ey = y * radial + p1 * (r2 + yy2) + two_p2 * xy - yd
+        j11 = radial + xx2 * dradial + two_p1 * y + six_p2 * x
+        j12 = two * xy * dradial + two_p1 * x + two_p2 * y
+        j22 = radial + yy2 * dradial + six_p1 * y + two_p2 * x
         det = j11 * j22 - j12 * j12
         dx = (j22 * ex - j12 * ey) / det
         dy = (j11 * ey - j12 * ex) / det
@@ -350,29 +362,48 @@ def render_window(camera_config, imaging: "ImagingConfig", window) -> tuple:
     kernel, mapped through the true lens (the bounding box of the
     distortion remap over it) and grown by :data:`_RENDER_MARGIN_PX`, within
     the frame."""
-    w, h = camera_config.width, camera_config.height
-    b = blur_margin_px(imaging)
-    u0, v0 = max(0, int(window[0]) - b), max(0, int(window[1]) - b)
-    u1, v1 = min(w, int(window[2]) + b), min(h, int(window[3]) + b)
-    D = np.asarray(imaging.value("distortion"), dtype=float)
-    if np.any(D):
-        map_u, map_v = _distortion_maps(
-            w, h, camera_config.intrinsic_matrix().tobytes(), D.tobytes()
+    return RenderWindows(camera_config, imaging)(window)
+
+
+class RenderWindows:
+    """:func:`render_window` for one camera and imaging, called per frame:
+    the frame size, the blur margin and the lens's remap maps are looked up
+    once."""
+
+    def __init__(self, camera_config, imaging: "ImagingConfig"):
+        self._size = (camera_config.width, camera_config.height)
+        self._blur_margin = blur_margin_px(imaging)
+        D = np.asarray(imaging.value("distortion"), dtype=float)
+        self._maps = (
+            _distortion_maps(
+                *self._size, camera_config.intrinsic_matrix().tobytes(), D.tobytes()
+            )
+            if np.any(D)
+            else None
         )
-        mu, mv = map_u[v0:v1, u0:u1], map_v[v0:v1, u0:u1]
-        # What lies beyond the rendered frame is its border, replicated.
-        u0 = min(max(math.floor(float(mu.min())), 0), w - 1)
-        u1 = max(min(math.ceil(float(mu.max())) + 1, w), u0 + 1)
-        v0 = min(max(math.floor(float(mv.min())), 0), h - 1)
-        v1 = max(min(math.ceil(float(mv.max())) + 1, h), v0 + 1)
-    m = _RENDER_MARGIN_PX
-    u0, v0, u1, v1 = max(0, u0 - m), max(0, v0 - m), min(w, u1 + m), min(h, v1 + m)
-    # Sizes rounded up to _RENDER_QUANTUM_PX: the renderer resizes its
-    # buffers when the size changes, which costs about 0.1 ms.
-    q = _RENDER_QUANTUM_PX
-    u0, u1 = _grow(u0, u1, -(-(u1 - u0) // q) * q, w)
-    v0, v1 = _grow(v0, v1, -(-(v1 - v0) // q) * q, h)
-    return (u0, v0, u1, v1)
+
+    def __call__(self, window) -> tuple:
+        """:func:`render_window` of the sensor window ``window``."""
+        w, h = self._size
+        b = self._blur_margin
+        u0, v0 = max(0, int(window[0]) - b), max(0, int(window[1]) - b)
+        u1, v1 = min(w, int(window[2]) + b), min(h, int(window[3]) + b)
+        if self._maps is not None:
+            map_u, map_v = self._maps
+            mu, mv = map_u[v0:v1, u0:u1], map_v[v0:v1, u0:u1]
+            # What lies beyond the rendered frame is its border, replicated.
+            u0 = min(max(math.floor(float(mu.min())), 0), w - 1)
+            u1 = max(min(math.ceil(float(mu.max())) + 1, w), u0 + 1)
+            v0 = min(max(math.floor(float(mv.min())), 0), h - 1)
+            v1 = max(min(math.ceil(float(mv.max())) + 1, h), v0 + 1)
+        m = _RENDER_MARGIN_PX
+        u0, v0, u1, v1 = max(0, u0 - m), max(0, v0 - m), min(w, u1 + m), min(h, v1 + m)
+        # Sizes rounded up to _RENDER_QUANTUM_PX: the renderer resizes its
+        # buffers when the size changes, which costs about 0.1 ms.
+        q = _RENDER_QUANTUM_PX
+        u0, u1 = _grow(u0, u1, -(-(u1 - u0) // q) * q, w)
+        v0, v1 = _grow(v0, v1, -(-(v1 - v0) // q) * q, h)
+        return (u0, v0, u1, v1)
 
 
 def _grow(lo: int, hi: int, size: int, limit: int) -> tuple:
@@ -565,6 +596,13 @@ class ImagingModel(LeafSystem):
         self._full = (0, 0, w, h)
         self._changes_image = self.imaging.changes_image
         self._blur_margin = blur_margin_px(self.imaging)
+        # The exposure's and the noise's factors (float32 0-d arrays: numpy
+        # multiplies an array by one of those faster than by a scalar).
+        r = self.imaging
+        self._gain = np.array((r.white_level_dn - r.black_level_dn) / 255.0, np.float32)
+        self._black = np.array(r.black_level_dn, np.float32)
+        self._shot_factor = np.array(r.shot_noise_dn**2 / r.white_level_dn, np.float32)
+        self._read_variance = np.array(r.read_noise_dn**2, np.float32)
         K = camera_config.intrinsic_matrix()
         D = np.asarray(self.imaging.distortion, dtype=float)
         self._maps = (
@@ -696,16 +734,17 @@ class ImagingModel(LeafSystem):
             gray = cv2.GaussianBlur(gray, (0, 0), r.blur_sigma_px)
         gray = gray[sv0 - ev0 : sv1 - ev0, su0 - eu0 : su1 - eu0]
         # Exposure: rendered black and white -> black_level_dn, white_level_dn.
-        scale = (r.white_level_dn - r.black_level_dn) / 255.0
-        signal = gray * np.float32(scale) + np.float32(r.black_level_dn)
+        signal = gray * self._gain
+        signal += self._black
         if r.read_noise_dn > 0.0 or r.shot_noise_dn > 0.0:
             # Shot noise variance grows with the signal (Poisson in the
             # electrons): shot_noise_dn**2 at the white level.
-            variance = np.maximum(signal, 0.0) * np.float32(
-                r.shot_noise_dn**2 / r.white_level_dn
-            )
-            variance += np.float32(r.read_noise_dn**2)
-            signal += np.sqrt(variance) * self._noise(frame_index, (su0, sv0, su1, sv1))
+            variance = np.maximum(signal, 0.0)
+            variance *= self._shot_factor
+            variance += self._read_variance
+            deviation = np.sqrt(variance, out=variance)
+            deviation *= self._noise(frame_index, (su0, sv0, su1, sv1))
+            signal += deviation
         np.rint(signal, out=signal)
         np.clip(signal, 0.0, 255.0, out=signal)
         return signal.astype(np.uint8)
@@ -723,9 +762,13 @@ class ImagingModel(LeafSystem):
         base = self._noise_seed(frame_index)
         for j in range(j0, j1):
             row = _mix64(base ^ (j << 20))
+            # The generator fills a tile row by row: the rows of the tile
+            # down to the window's last one are the whole tile's (the rows
+            # above the window are drawn too, to advance the generator).
+            rows = min(T, v1 - j * T)
             for i in range(i0, i1):
                 cv2.setRNGSeed(_mix64(row ^ i) & 0x7FFFFFFF)
-                tile = noise[(j - j0) * T : (j - j0 + 1) * T, (i - i0) * T :][:, :T]
+                tile = noise[(j - j0) * T :, (i - i0) * T :][:rows, :T]
                 cv2.randn(tile, 0.0, 1.0)
         return noise[v0 - j0 * T : v1 - j0 * T, u0 - i0 * T : u1 - i0 * T]
 
@@ -761,14 +804,16 @@ class ImagingModel(LeafSystem):
             return
         region = gray[v0:v1, u0:u1]
         offset = np.array([u0, v0], dtype=float)
+        from_centre = offset - centre
         total = np.zeros_like(region)
+        M = np.empty((2, 3))
         for k in range(n):
             dt = exposure * ((k + 0.5) / n - 0.5)
             cw, sw = math.cos(w * dt), math.sin(w * dt)
             L = self._A @ np.array([[cw, -sw], [sw, cw]]) @ self._A_inv
             # q' = L (q + offset - centre) + centre + v_px dt - offset
-            t = L @ (offset - centre) + centre + v_px * dt - offset
-            M = np.column_stack([L, t]).astype(np.float64)
+            M[:, :2] = L
+            M[:, 2] = L @ from_centre + centre + v_px * dt - offset
             total += cv2.warpAffine(
                 region,
                 M,
@@ -776,7 +821,7 @@ class ImagingModel(LeafSystem):
                 flags=cv2.INTER_CUBIC,
                 borderMode=cv2.BORDER_REPLICATE,
             )
-        region[...] = total / np.float32(n)
+        np.divide(total, np.float32(n), out=region)
 
 
 def _project_pinhole(camera_config, points_W) -> np.ndarray:
