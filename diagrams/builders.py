@@ -250,7 +250,7 @@ class PortLogs:
     in its samples. (A logger per port costs a publish event per port and
     sample, and the simulator asks each for its next event time at every
     step: 4 % of a closed loop's instructions, of the 12 % its logging
-    takes.)"""
+    adds.)"""
 
     logger: VectorLogSink
     columns: dict[str, slice]
