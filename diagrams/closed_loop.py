@@ -39,7 +39,7 @@ from systems.control.navigation_controller import NavigationFunctionController
 from systems.diagnosis.hypothesis_bank import HypothesisBank
 from systems.diagnosis.oracle import FaultOracle
 from systems.model.mecanum_model import MecanumModel
-from systems.plant.slip_plant import MecanumSlipPlant
+from systems.plant.slip_plant import MecanumSlipPlant, add_state_selector
 from vision.camera_loop import MarkerCameraHandles
 
 #: The plant's outputs that the closed loop exports (the true state).
@@ -108,11 +108,18 @@ def make_closed_loop(scenario: ScenarioConfig) -> ClosedLoop:
             scenario.workspace,
             velocity_port=plant.GetOutputPort("body_velocity"),
         )
-        feedback = camera.velocity_filter
+        feedback = {
+            name: camera.velocity_filter.GetOutputPort(name)
+            for name in ("pose", "body_velocity")
+        }
     else:
-        feedback = plant
-    for name in ("pose", "body_velocity"):
-        builder.Connect(feedback.GetOutputPort(name), controller.GetInputPort(name))
+        # The ground truth, read at every controller sample.
+        feedback = {
+            name: add_state_selector(builder, plant, name)
+            for name in ("pose", "body_velocity")
+        }
+    for name, port in feedback.items():
+        builder.Connect(port, controller.GetInputPort(name))
     if scenario.diagnosis == "bank":
         source = add_hypothesis_bank(
             builder,

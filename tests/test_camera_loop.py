@@ -58,7 +58,7 @@ def test_nothing_downstream_of_the_camera_reads_the_ground_truth():
     # the camera's imaging (the motion blur during the exposure) and its
     # wheel speeds to the motors (physics: the back-EMF) only (the diagram
     # exports them for the logs) ...
-    motor_feedback = {r for r in readers if r.get_name() == "wheel_speed_selector"}
+    motor_feedback = {r for r in readers if r.get_name() == "wheel_speeds_selector"}
     assert len(motor_feedback) == 1
     assert {type(r) for r in readers - motor_feedback} == {
         PlanarPoseToGeometryPose,

@@ -15,6 +15,7 @@ from pydrake.systems.primitives import (
 from systems.model.faults import as_wheel_faults, effectiveness_vector, locked_mask
 from systems.model.motor import MotorCurve
 from systems.model.parameters import YoubotParameters
+from systems.plant.slip_plant import add_state_selector
 
 #: Period of the injector's fault event: longer than any simulation, so it
 #: fires once, at the fault time.
@@ -210,15 +211,10 @@ def add_wheel_actuation(
         injector.GetOutputPort("torque_command"),
         actuators.GetInputPort("torque_command"),
     )
-    # The wheel speeds from the plant's state port through a selector: both
-    # C++, evaluated at every derivative evaluation.
-    state = plant.GetOutputPort("state")
-    rows = np.zeros((4, state.size()))
-    rows[np.arange(4), plant.wheel_speed_indices] = 1.0
-    wheel_speeds = builder.AddNamedSystem("wheel_speed_selector", MatrixGain(rows))
-    builder.Connect(state, wheel_speeds.get_input_port())
+    # Read at every derivative evaluation.
     builder.Connect(
-        wheel_speeds.get_output_port(), actuators.GetInputPort("wheel_speeds")
+        add_state_selector(builder, plant, "wheel_speeds"),
+        actuators.GetInputPort("wheel_speeds"),
     )
     builder.Connect(
         actuators.GetOutputPort("applied_torque"), plant.GetInputPort("applied_torque")

@@ -14,6 +14,7 @@ from pydrake.systems.framework import (
     ValueProducer,
     WitnessFunctionDirection,
 )
+from pydrake.systems.primitives import MatrixGain
 
 from systems.model.mecanum_model import (
     NUM_VELOCITIES,
@@ -280,8 +281,13 @@ class MecanumSlipPlant(LeafSystem):
         self._witnesses_of_mode = {}
         self._contact_witnesses_of_mode = {}
 
-    #: Where the wheel speeds sit in the ``state`` output (18).
-    wheel_speed_indices = np.arange(VELOCITIES.start + 3, VELOCITIES.start + 7)
+    #: Where the pose, the body velocity and the wheel speeds sit in the
+    #: ``state`` output (18).
+    state_indices = {
+        "pose": np.arange(POSE.start, POSE.stop),
+        "body_velocity": np.arange(VELOCITIES.start, VELOCITIES.start + 3),
+        "wheel_speeds": np.arange(VELOCITIES.start + 3, VELOCITIES.start + 7),
+    }
 
     # ------------------------------------------------------------ helpers
     @staticmethod
@@ -510,3 +516,18 @@ class MecanumSlipPlant(LeafSystem):
     def num_mode_switches(self, context) -> int:
         """Total wheel mode changes since the start of the simulation."""
         return int(context.get_discrete_state_vector().value()[_SWITCH_COUNT])
+
+
+def add_state_selector(builder, plant: MecanumSlipPlant, output: str):
+    """What the plant's output port `output` ("pose", "body_velocity" or
+    "wheel_speeds") gives, from its ``state`` port through a ``MatrixGain``
+    added to `builder`: both C++, for an input read at every step or every
+    derivative evaluation (the plant's own ports are Python callbacks).
+    Returns the selector's output port."""
+    state = plant.GetOutputPort("state")
+    indices = MecanumSlipPlant.state_indices[output]
+    rows = np.zeros((len(indices), state.size()))
+    rows[np.arange(len(indices)), indices] = 1.0
+    selector = builder.AddNamedSystem(f"{output}_selector", MatrixGain(rows))
+    builder.Connect(state, selector.get_input_port())
+    return selector.get_output_port()
