@@ -124,7 +124,9 @@ def make_closed_loop(scenario: ScenarioConfig) -> ClosedLoop:
         source = add_hypothesis_bank(
             builder,
             model,
-            add_pose_measurement(builder, plant.GetOutputPort("pose"), camera=camera),
+            add_pose_measurement(
+                builder, add_state_selector(builder, plant, "pose"), camera=camera
+            ),
             controller.GetOutputPort("torque_command"),
         )
         # The controller keeps using an isolated wheel the bank estimates
@@ -147,7 +149,14 @@ def make_closed_loop(scenario: ScenarioConfig) -> ClosedLoop:
             source.GetOutputPort(source_output),
             controller.GetInputPort(controller_input),
         )
-    outputs = {name: plant.GetOutputPort(name) for name in PLANT_OUTPUTS}
+    # The true state through C++ selectors where it is a part of the plant's
+    # state (logged at every sample).
+    outputs = {
+        name: add_state_selector(builder, plant, name)
+        if name in MecanumSlipPlant.state_indices
+        else plant.GetOutputPort(name)
+        for name in PLANT_OUTPUTS
+    }
     outputs["applied_torque"] = actuation.applied_torque
     outputs["torque_command"] = controller.GetOutputPort("torque_command")
     outputs["fault_state"] = source.GetOutputPort("fault_state")

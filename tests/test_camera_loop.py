@@ -60,7 +60,19 @@ def test_nothing_downstream_of_the_camera_reads_the_ground_truth():
     # exports them for the logs) ...
     motor_feedback = {r for r in readers if r.get_name() == "wheel_speeds_selector"}
     assert len(motor_feedback) == 1
-    assert {type(r) for r in readers - motor_feedback} == {
+    # (The selectors of the true state that only the exported outputs read.)
+    logged_only = {
+        r
+        for r in readers
+        if r.get_name().endswith("_selector")
+        and not any(source is r for _, (source, _) in connections)
+    }
+    assert {r.get_name() for r in logged_only} == {
+        "pose_selector",
+        "wheel_angles_selector",
+        "body_velocity_selector",
+    }
+    assert {type(r) for r in readers - motor_feedback - logged_only} == {
         PlanarPoseToGeometryPose,
         ImagingModel,
     }

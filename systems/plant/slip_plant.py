@@ -281,10 +281,11 @@ class MecanumSlipPlant(LeafSystem):
         self._witnesses_of_mode = {}
         self._contact_witnesses_of_mode = {}
 
-    #: Where the pose, the body velocity and the wheel speeds sit in the
-    #: ``state`` output (18).
+    #: Where the pose, the wheel angles, the body velocity and the wheel
+    #: speeds sit in the ``state`` output (18).
     state_indices = {
         "pose": np.arange(POSE.start, POSE.stop),
+        "wheel_angles": np.arange(WHEEL_ANGLES.start, WHEEL_ANGLES.stop),
         "body_velocity": np.arange(VELOCITIES.start, VELOCITIES.start + 3),
         "wheel_speeds": np.arange(VELOCITIES.start + 3, VELOCITIES.start + 7),
     }
@@ -519,15 +520,19 @@ class MecanumSlipPlant(LeafSystem):
 
 
 def add_state_selector(builder, plant: MecanumSlipPlant, output: str):
-    """What the plant's output port `output` ("pose", "body_velocity" or
-    "wheel_speeds") gives, from its ``state`` port through a ``MatrixGain``
-    added to `builder`: both C++, for an input read at every step or every
-    derivative evaluation (the plant's own ports are Python callbacks).
-    Returns the selector's output port."""
+    """What the plant's output port `output` (a key of
+    ``MecanumSlipPlant.state_indices``) gives, from its ``state`` port
+    through a ``MatrixGain`` named "<output>_selector" in `builder` (added
+    once, then reused): both C++, for what is read at every step or every
+    derivative evaluation, or logged (the plant's own ports are Python
+    callbacks). Returns the selector's output port."""
+    name = f"{output}_selector"
+    if builder.HasSubsystemNamed(name):
+        return builder.GetSubsystemByName(name).get_output_port()
     state = plant.GetOutputPort("state")
     indices = MecanumSlipPlant.state_indices[output]
     rows = np.zeros((len(indices), state.size()))
     rows[np.arange(len(indices)), indices] = 1.0
-    selector = builder.AddNamedSystem(f"{output}_selector", MatrixGain(rows))
+    selector = builder.AddNamedSystem(name, MatrixGain(rows))
     builder.Connect(state, selector.get_input_port())
     return selector.get_output_port()
