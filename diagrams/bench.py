@@ -96,11 +96,25 @@ def bench_closed_loop(
     return result
 
 
+def python_probe_s(additions: int = 10**7) -> float:
+    """Seconds a fixed pure-Python loop of `additions` additions takes: the
+    machine's speed at the time. On a host that shares its CPUs the other
+    figures drift with it (by up to 2x within an hour on the 2-core
+    machine this project is developed on, where the probe took 0.52 to
+    1.33 s): read them against it, and compare figures of one run."""
+    start = time.perf_counter()
+    total = 0
+    for i in range(additions):
+        total += i
+    return round(time.perf_counter() - start, 3)
+
+
 def run_bench(duration_s: float = 20.0, repeats: int = 3) -> dict:
     from vision.camera_loop import benchmark_camera
     from vision.scene import CameraConfig
 
-    return {
+    probe_before = python_probe_s()
+    figures = {
         "plant": bench_plant(duration_s, repeats),
         "closed_loop": bench_closed_loop("scenario1", repeats),
         "camera_roi": benchmark_camera(2.0, CameraConfig(roi=True)),
@@ -114,6 +128,10 @@ def run_bench(duration_s: float = 20.0, repeats: int = 3) -> dict:
         "closed_loop_camera_full_frame": bench_closed_loop(
             "scenario1", 1, camera=True, duration_s=10.0, roi=False
         ),
+    }
+    return {
+        "python_probe_s": {"before": probe_before, "after": python_probe_s()},
+        **figures,
     }
 
 
