@@ -569,11 +569,16 @@ class NavigationFunctionController(LeafSystem):
 
     def _within_speed_caps(self, ux, uy, w, spin) -> bool:
         """True when :meth:`_limit_speed` leaves the body velocity (ux, uy,
-        w) as it is: within the speed limit, and every wheel (turning with
-        `spin` besides) within the wheel-speed cap (bounded above by
-        (|ux| + |uy| + (a + b)(|w| + |spin|)) / r)."""
+        w) as it is: within the speed limit, and the wheels surely within
+        their cap (:meth:`_surely_under_wheel_speed_cap`)."""
         if math.hypot(ux, uy) > self._config.max_speed_mps:
             return False
+        return self._surely_under_wheel_speed_cap(ux, uy, w, spin)
+
+    def _surely_under_wheel_speed_cap(self, ux, uy, w, spin) -> bool:
+        """True when every wheel of body velocity (ux, uy, w), turning with
+        `spin` besides, is within the wheel-speed cap by the bound
+        |H_i v + H_i2 spin| / r <= (|ux| + |uy| + (a + b)(|w| + |spin|)) / r."""
         bound = abs(ux) + abs(uy) + self._lever * (abs(w) + abs(spin))
         return bound / self._model.params.wheel_radius_m <= self._wheel_speed_cap
 
@@ -590,11 +595,9 @@ class NavigationFunctionController(LeafSystem):
             c_dot = -c * float(u_d[:2] @ u_d_dot[:2]) / speed**2
             u_d_dot = c * u_d_dot + c_dot * u_d
             u_d = c * u_d
+        if self._surely_under_wheel_speed_cap(*u_d.tolist(), spin):
+            return u_d, u_d_dot
         r = self._model.params.wheel_radius_m
-        lever = self._lever
-        bound = abs(u_d[0]) + abs(u_d[1]) + lever * (abs(u_d[2]) + abs(spin))
-        if bound / r <= self._wheel_speed_cap:
-            return u_d, u_d_dot  # every |H_i u_d + H_i2 spin| / r is below
         H = self._model.H
         wheel = H @ u_d / r  # a_i
         extra = H[:, 2] * (spin / r)  # g_i
