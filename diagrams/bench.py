@@ -101,7 +101,7 @@ def python_probe_s(additions: int = 10**7) -> float:
     machine's speed at the time. On a host that shares its CPUs the other
     figures drift with it (by up to 2x within an hour on the 2-core
     machine this project is developed on, where the probe took 0.52 to
-    1.33 s): read them against it, and compare figures of one run."""
+    1.34 s): read them against it, and compare figures of one run."""
     start = time.perf_counter()
     total = 0
     for i in range(additions):
