@@ -24,7 +24,7 @@ from diagrams.profiles import (
 from systems.model.angles import rotation_body_to_world
 from systems.model.mecanum_model import MecanumModel
 from systems.model.parameters import YoubotParameters
-from systems.plant.slip_plant import MecanumSlipPlant, ZenoError
+from systems.plant.slip_plant import MecanumSlipPlant, ZenoError, add_state_selector
 
 P = YoubotParameters()
 P0 = dataclasses.replace(P, wheel_damping_Nms=0.0)  # the thesis: no D_r
@@ -245,4 +245,37 @@ def test_zeno_guard_reports_a_switch_cascade():
     with pytest.raises(ZenoError, match="mode switches within"):
         simulate_plant(
             slip_demo_profile(), 5.0, P, zeno_max_switches=3, zeno_window_s=10.0
+        )
+
+
+def test_state_selectors_give_the_plant_outputs_and_belong_to_one_plant():
+    """Each C++ selector of the state port gives exactly what the plant's own
+    output port gives, in a moving state; asking again returns the same
+    selector, and a second plant in the builder is refused, not wired to the
+    first plant's selector."""
+    builder = DiagramBuilder()
+    plant = builder.AddNamedSystem("plant", MecanumSlipPlant())
+    torque = builder.AddSystem(ConstantVectorSource([1.0, -0.5, 0.8, -0.2]))
+    builder.Connect(torque.get_output_port(), plant.GetInputPort("applied_torque"))
+    selected = {
+        name: add_state_selector(builder, plant, name)
+        for name in MecanumSlipPlant.state_indices
+    }
+    assert add_state_selector(builder, plant, "pose") is selected["pose"]
+    other = builder.AddNamedSystem("other_plant", MecanumSlipPlant())
+    builder.Connect(torque.get_output_port(), other.GetInputPort("applied_torque"))
+    with pytest.raises(ValueError, match="pose_selector"):
+        add_state_selector(builder, other, "pose")
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    plant_context = plant.GetMyMutableContextFromRoot(simulator.get_mutable_context())
+    plant.SetPose(plant_context, [0.3, -0.2, 0.7])
+    simulator.AdvanceTo(0.3)
+    root = simulator.get_context()
+    plant_context = plant.GetMyContextFromRoot(root)
+    for name, port in selected.items():
+        expected = plant.GetOutputPort(name).Eval(plant_context)
+        assert np.any(expected != 0.0), name
+        np.testing.assert_array_equal(
+            port.Eval(port.get_system().GetMyContextFromRoot(root)), expected
         )

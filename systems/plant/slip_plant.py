@@ -527,9 +527,18 @@ def add_state_selector(builder, plant: MecanumSlipPlant, output: str):
     derivative evaluation, or logged (the plant's own ports are Python
     callbacks). Returns the selector's output port."""
     name = f"{output}_selector"
-    if builder.HasSubsystemNamed(name):
-        return builder.GetSubsystemByName(name).get_output_port()
     state = plant.GetOutputPort("state")
+    if builder.HasSubsystemNamed(name):
+        selector = builder.GetSubsystemByName(name)
+        source = builder.connection_map().get(
+            (selector, selector.get_input_port().get_index())
+        )
+        if source is None or source[0] is not plant:
+            raise ValueError(
+                f"add_state_selector: the builder's {name!r} does not read this "
+                "plant's state (one plant per builder)"
+            )
+        return selector.get_output_port()
     indices = MecanumSlipPlant.state_indices[output]
     rows = np.zeros((len(indices), state.size()))
     rows[np.arange(len(indices)), indices] = 1.0
