@@ -2,13 +2,15 @@
 #   make run    set up .venv and run the main job (writes out/)
 #   make test   set up .venv and run the test suite (notebooks included)
 #   make bench  print the speed figures as JSON
+#   make instructions  print instructions per simulated second (valgrind),
+#               speed figures that do not drift with the host
 #   make notebooks  execute every notebook in place (full versions), so that
 #               the committed files carry their figures
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 STAMP := $(VENV)/.installed
 
-.PHONY: setup run test test-all bench notebooks clean
+.PHONY: setup run test test-all bench instructions notebooks clean
 
 setup: $(STAMP)
 
@@ -33,6 +35,9 @@ test-all: $(STAMP)
 
 bench: $(STAMP)
 	$(VENV)/bin/mecanum-ftc bench
+
+instructions: $(STAMP)
+	$(VENV)/bin/python scripts/count_instructions.py
 
 notebooks: $(STAMP)
 	$(VENV)/bin/python scripts/run_notebooks.py

@@ -1,10 +1,17 @@
 """`mecanum-ftc bench`: speed figures of the simulation, printed as JSON."""
 
 import json
+import math
 import time
 
-from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import TrajectorySource
+import numpy as np
+from pydrake.systems.analysis import ApplySimulatorConfig, Simulator, SimulatorConfig
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import (
+    ConstantVectorSource,
+    MatrixGain,
+    TrajectorySource,
+)
 
 from diagrams.builders import add_plant
 from diagrams.profiles import SLIP_DEMO_PERIOD_S, slip_demo_profile
@@ -109,11 +116,61 @@ def python_probe_s(additions: int = 10**7) -> float:
     return round(time.perf_counter() - start, 3)
 
 
+class _ProbeLag(LeafSystem):
+    """Four first-order lags in Python, x_dot = (u - x) / T: the shape of
+    this project's per-step work (a Python derivative behind C++ ports)."""
+
+    def __init__(self):
+        super().__init__()
+        self._u = self.DeclareVectorInputPort("u", 4)
+        self.DeclareContinuousState(4)
+
+    def DoCalcTimeDerivatives(self, context, derivatives):
+        x = context.get_continuous_state_vector().value()
+        derivatives.SetFromVector((self._u.Eval(context) - x) * 200.0)
+
+
+def drake_probe_s(steps: int = 10_000, repeats: int = 3) -> float:
+    """Seconds (best of `repeats`) that Drake's Simulator takes for `steps`
+    fixed 5 ms RK3 steps of a C++ source and gain feeding `_ProbeLag`:
+    Drake's and pybind11's dispatch plus a small Python callback, the cost
+    that a closed-loop step is made of. It gauges a machine for these
+    figures where `python_probe_s` does not: on the 2-core machines seen so
+    far, two with the same pure-Python speed ran the closed loop at speeds
+    2.2x apart (the same 189 million instructions a simulated second)."""
+    builder = DiagramBuilder()
+    source = builder.AddSystem(ConstantVectorSource(np.ones(4)))
+    gain = builder.AddSystem(MatrixGain(np.eye(4)))
+    lag = builder.AddSystem(_ProbeLag())
+    builder.Connect(source.get_output_port(), gain.get_input_port())
+    builder.Connect(gain.get_output_port(), lag.get_input_port())
+    diagram = builder.Build()
+    best = math.inf
+    for _ in range(repeats):
+        simulator = Simulator(diagram)
+        ApplySimulatorConfig(
+            SimulatorConfig(
+                integration_scheme="runge_kutta3",
+                max_step_size=0.005,
+                use_error_control=False,
+            ),
+            simulator,
+        )
+        simulator.Initialize()
+        start = time.perf_counter()
+        simulator.AdvanceTo(steps * 0.005)
+        best = min(best, time.perf_counter() - start)
+    return round(best, 3)
+
+
 def run_bench(duration_s: float = 20.0, repeats: int = 3) -> dict:
     from vision.camera_loop import benchmark_camera
     from vision.scene import CameraConfig
 
-    probe_before = python_probe_s()
+    probes_before = {
+        "python_probe_s": python_probe_s(),
+        "drake_probe_s": drake_probe_s(),
+    }
     figures = {
         "plant": bench_plant(duration_s, repeats),
         "closed_loop": bench_closed_loop("scenario1", repeats),
@@ -129,10 +186,14 @@ def run_bench(duration_s: float = 20.0, repeats: int = 3) -> dict:
             "scenario1", 1, camera=True, duration_s=10.0, roi=False
         ),
     }
-    return {
-        "python_probe_s": {"before": probe_before, "after": python_probe_s()},
-        **figures,
+    probes_after = {
+        "python_probe_s": python_probe_s(),
+        "drake_probe_s": drake_probe_s(),
     }
+    return {
+        name: {"before": probes_before[name], "after": probes_after[name]}
+        for name in probes_before
+    } | figures
 
 
 def main(args) -> int:
