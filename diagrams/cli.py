@@ -158,30 +158,27 @@ def _diagnosis_config(args):
 def _cmd_diagnose(args) -> int:
     from tqdm import tqdm
 
-    from diagrams.diagnosis import false_alarm_run, run_matrix
+    from diagrams.diagnosis import false_alarm_calls, matrix_calls
     from diagrams.output import output_directory
+    from diagrams.parallel import cluster_options, run_calls
     from diagrams.report import write_diagnosis_report
 
     config = _diagnosis_config(args)
+    cluster = cluster_options(args)
     strategies = ("tables", "bank") if args.strategy == "both" else (args.strategy,)
-    total = 44 * len(strategies) + args.false_alarm_runs
-    directions = ("1a", "1b", "2a", "2b")
+    matrices = {s: matrix_calls(s, config, args.seed) for s in strategies}
+    calls = [call for s in strategies for call in matrices[s]]
+    calls += false_alarm_calls(config, args.false_alarm_runs, args.seed)
     with (
-        stop_on_sigint("stopping after the current run", args.quiet) as stop,
-        tqdm(total=total, desc="diagnose", unit="run", disable=args.quiet) as bar,
+        stop_on_sigint("cancelling the runs not finished", args.quiet) as stop,
+        tqdm(total=len(calls), desc="diagnose", unit="run", disable=args.quiet) as bar,
     ):
-        runs = {
-            s: run_matrix(s, config, args.seed, progress=bar, stop=stop)
-            for s in strategies
-        }
-        false_alarms = []
-        for k in range(args.false_alarm_runs):
-            if stop():
-                break
-            false_alarms.append(
-                false_alarm_run(config, args.seed + 1000 + k, directions[k % 4])
-            )
-            bar.update(1)
+        results = run_calls(calls, progress=bar, stop=stop, **cluster)
+        runs = {}
+        for s in strategies:
+            done, results = results[: len(matrices[s])], results[len(matrices[s]) :]
+            runs[s] = [run for run in done if run is not None]
+        false_alarms = [run for run in results if run is not None]
         bar.close()
         if not any(runs.values()):
             print(
@@ -580,6 +577,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="also run N >= 0 fault-free diagnoses (both motions back to back, "
         "first directions in turn), read by both strategies (default 0)",
     )
+    from diagrams.parallel import add_cluster_arguments
+
+    add_cluster_arguments(diagnose)
     diagnose.set_defaults(func=_cmd_diagnose)
 
     from diagrams.study.command import add_parser as add_study_parser

@@ -544,6 +544,41 @@ def false_alarm_run(
     return out
 
 
+def matrix_calls(
+    strategy: str,
+    config: DiagnosisConfig | None = None,
+    seed: int = 0,
+    directions=("1a", "1b", "2a", "2b"),
+    start_headings=None,
+) -> list:
+    """The runs of :func:`run_matrix` as (run_diagnosis, args) pairs, for
+    `diagrams.parallel.run_calls`."""
+    config = config or DiagnosisConfig()
+    calls = []
+    for direction in directions:
+        for faulty in HYPOTHESES:
+            k = len(calls)
+            cfg = dataclasses.replace(
+                config, noise=dataclasses.replace(config.noise, seed=seed + k)
+            )
+            start = None
+            if start_headings is not None:
+                heading = start_headings[k % len(start_headings)]
+                start = (config.start_pose[0], config.start_pose[1], heading)
+            calls.append((run_diagnosis, (faulty, direction, cfg, start, strategy)))
+    return calls
+
+
+def false_alarm_calls(config: DiagnosisConfig, runs: int, seed: int = 0) -> list:
+    """`runs` fault-free runs (:func:`false_alarm_run`, seeds seed + 1000 +
+    k, the first directions in turn) as (function, args) pairs."""
+    directions = ("1a", "1b", "2a", "2b")
+    return [
+        (false_alarm_run, (config, seed + 1000 + k, directions[k % 4]))
+        for k in range(runs)
+    ]
+
+
 def run_matrix(
     strategy: str,
     config: DiagnosisConfig | None = None,
@@ -554,26 +589,12 @@ def run_matrix(
     start_headings=None,
 ):
     """Every fault set (and the fault-free case) from every first
-    direction; the pose noise seed differs per run. `start_headings` (rad),
-    if given, is cycled through the runs (otherwise config.start_pose).
-    `stop` (a callable, read before each run) ends the matrix early: the
-    runs done are returned."""
-    config = config or DiagnosisConfig()
-    runs = []
-    k = 0
-    for direction in directions:
-        for faulty in HYPOTHESES:
-            if stop is not None and stop():
-                return runs
-            cfg = dataclasses.replace(
-                config, noise=dataclasses.replace(config.noise, seed=seed + k)
-            )
-            start = None
-            if start_headings is not None:
-                heading = start_headings[k % len(start_headings)]
-                start = (config.start_pose[0], config.start_pose[1], heading)
-            runs.append(run_diagnosis(faulty, direction, cfg, start, strategy=strategy))
-            k += 1
-            if progress is not None:
-                progress.update(1)
-    return runs
+    direction, in this process; the pose noise seed differs per run.
+    `start_headings` (rad), if given, is cycled through the runs (otherwise
+    config.start_pose). `stop` (a callable, read before each run) ends the
+    matrix early: the runs done are returned."""
+    from diagrams.parallel import run_calls
+
+    calls = matrix_calls(strategy, config, seed, directions, start_headings)
+    results = run_calls(calls, workers=1, progress=progress, stop=stop)
+    return [run for run in results if run is not None]

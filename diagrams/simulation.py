@@ -52,6 +52,18 @@ class SimulationConfig:
     #: about a fifth of the integrations.
     witness_lookahead: bool = True
 
+    # Drake's SimulatorConfig does not pickle: its fields do (a config
+    # crosses to Dask workers inside scenario and diagnosis configs).
+    def __getstate__(self):
+        c = self.simulator_config
+        fields = {f.name: getattr(c, f.name) for f in SimulatorConfig.__fields__}
+        return self.__dict__ | {"simulator_config": fields}
+
+    def __setstate__(self, state):
+        self.__dict__.update(
+            state, simulator_config=SimulatorConfig(**state["simulator_config"])
+        )
+
     def validate(self) -> "SimulationConfig":
         c = self.simulator_config
         check(

@@ -5,6 +5,7 @@ the live Meshcat view."""
 
 import argparse
 import hashlib
+import importlib.util
 import json
 import os
 import re
@@ -532,8 +533,8 @@ def test_a_failure_while_writing_keeps_the_old_folder(
 
 # ------------------------------------------------------------- interrupts
 class Command:
-    """The command as a user starts it (its own process, progress shown);
-    a thread collects its stderr as it comes."""
+    """The command as a user starts it (its own process group, progress
+    shown); a thread collects its stderr as it comes."""
 
     def __init__(self, args, cwd=ROOT):
         self.process = subprocess.Popen(
@@ -542,6 +543,7 @@ class Command:
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
+            start_new_session=True,
         )
         self.chunks = []
         self._reader = threading.Thread(target=self._read, daemon=True)
@@ -555,8 +557,13 @@ class Command:
     def stderr(self) -> str:
         return "".join(self.chunks)
 
-    def interrupt(self):
-        self.process.send_signal(signal.SIGINT)
+    def interrupt(self, group: bool = False):
+        """SIGINT to the command, or (`group`) to its whole process group,
+        its workers included, as Ctrl-C in a terminal sends it."""
+        if group:
+            os.killpg(self.process.pid, signal.SIGINT)
+        else:
+            self.process.send_signal(signal.SIGINT)
 
     def finish(self, timeout=120.0):
         """Waits for the exit; returns (status, stdout), stderr complete."""
@@ -620,14 +627,20 @@ def test_a_second_ctrl_c_quits_at_once_and_writes_nothing(tmp_path):
     assert os.listdir(tmp_path) == []
 
 
-def test_ctrl_c_stops_diagnose_after_the_current_run(tmp_path):
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_ctrl_c_stops_diagnose_and_writes_the_runs_done(tmp_path, workers):
     out = tmp_path / "d"
-    command = Command(["diagnose", "--strategy", "tables", "--out", str(out)])
+    command = Command(
+        ["diagnose", "--strategy", "tables", "--workers", workers, "--out", str(out)]
+    )
     command.wait_for_progress(r"\| (\d+)/44 ", 2)
-    command.interrupt()
+    # To the whole group, as a terminal sends it: the workers of the local
+    # cluster must not die of it, the command cancels the rest.
+    command.interrupt(group=True)
     status, _ = command.finish()
     assert status == 130, command.stderr[-2000:]
-    assert "interrupted: stopping after the current run" in command.stderr
+    assert "interrupted: cancelling the runs not finished" in command.stderr
+    assert "Traceback" not in command.stderr
     report = json.loads((out / "diagnosis.json").read_text())
     assert report["interrupted"] is True
     runs = report["tables"]["runs"]
@@ -635,6 +648,16 @@ def test_ctrl_c_stops_diagnose_after_the_current_run(tmp_path):
     assert report["tables"]["summary"]["runs"] == len(runs)
     assert (out / "tables.md").exists()
     assert os.listdir(tmp_path) == ["d"]
+
+
+def test_diagnose_gives_the_same_report_on_workers_and_in_process(tmp_path):
+    reports = {}
+    for workers in ("1", "2"):
+        out = tmp_path / workers
+        args = ["diagnose", "--strategy", "bank", "--false-alarm-runs", "3"]
+        assert main([*args, "--workers", workers, "--quiet", "--out", str(out)]) == 0
+        reports[workers] = (out / "diagnosis.json").read_text()
+    assert reports["1"] == reports["2"]
 
 
 def test_a_stopped_run_ends_its_logs_at_the_time_reached():
@@ -732,6 +755,26 @@ def test_the_robustness_table_script_has_a_help(capsys):
         robustness.main(["--help"])
     assert exit_.value.code == 0
     assert "yaw inertia +10 %" in " ".join(capsys.readouterr().out.split())
+
+
+def test_the_instruction_count_script_names_its_workloads(capsys):
+    spec = importlib.util.spec_from_file_location(
+        "count_instructions", os.path.join(ROOT, "scripts", "count_instructions.py")
+    )
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    with pytest.raises(SystemExit) as exit_:
+        script.main(["closed_loop", "camera"])
+    assert exit_.value.code == 2
+    error = capsys.readouterr().err.splitlines()[-1]
+    assert "'camera'" in error
+    assert "closed_loop, plant, camera_loop" in error
+
+
+def test_the_drake_probe_times_its_steps():
+    from diagrams.bench import drake_probe_s
+
+    assert 0.0 < drake_probe_s(steps=20, repeats=1) < 5.0
 
 
 def test_the_live_view_moves_the_robot_of_the_replay_scene():

@@ -5,6 +5,8 @@ import os
 import sys
 import time
 
+from diagrams.parallel import add_cluster_arguments, cluster_options
+
 
 def add_parser(sub, parents=()):
     study = sub.add_parser(
@@ -16,21 +18,7 @@ def add_parser(sub, parents=()):
     )
     study.add_argument("study", help="study YAML file or shipped name")
     study.add_argument("--out", required=True, help="output folder")
-    where = study.add_mutually_exclusive_group()
-    where.add_argument(
-        "--workers",
-        type=int,
-        help="process workers of the embedded LocalCluster on 127.0.0.1 "
-        "(default: one per core)",
-    )
-    where.add_argument(
-        "--scheduler",
-        metavar="ADDRESS",
-        help="an existing Dask scheduler (tcp://HOST:PORT or tls://HOST:PORT)",
-    )
-    study.add_argument("--tls-ca-file", help="CA certificate for a tls:// scheduler")
-    study.add_argument("--tls-cert", help="client certificate for a tls:// scheduler")
-    study.add_argument("--tls-key", help="client private key for a tls:// scheduler")
+    add_cluster_arguments(study)
     study.add_argument(
         "--resume",
         action="store_true",
@@ -49,25 +37,6 @@ def add_parser(sub, parents=()):
     return study
 
 
-def _security(args):
-    files = (args.tls_ca_file, args.tls_cert, args.tls_key)
-    if not any(files):
-        return None
-    if not all(files):
-        raise ValueError("--tls-ca-file, --tls-cert and --tls-key go together")
-    for name, path in zip(("--tls-ca-file", "--tls-cert", "--tls-key"), files):
-        if not os.path.isfile(path):
-            raise ValueError(f"{name}: no such file {path!r}")
-    from distributed.security import Security
-
-    return Security(
-        tls_ca_file=args.tls_ca_file,
-        tls_client_cert=args.tls_cert,
-        tls_client_key=args.tls_key,
-        require_encryption=True,
-    )
-
-
 def run(args) -> int:
     from diagrams.interrupt import EXIT_INTERRUPTED, stop_on_sigint
     from diagrams.output import check_output_directory, output_directory
@@ -78,15 +47,7 @@ def run(args) -> int:
     study, base = load_study(args.study)
     if args.limit is not None and args.limit < 1:
         raise ValueError(f"--limit must be >= 1; got {args.limit}")
-    if args.workers is not None and args.workers < 1:
-        raise ValueError(f"--workers must be >= 1; got {args.workers}")
-    if args.scheduler is not None and not args.scheduler.startswith(
-        ("tcp://", "tls://")
-    ):
-        raise ValueError(
-            f"--scheduler must be tcp://HOST:PORT or "
-            f"tls://HOST:PORT; got {args.scheduler!r}"
-        )
+    cluster = cluster_options(args)
     if args.sample is not None:
         if not 0 <= args.sample < study.samples:
             raise ValueError(
@@ -116,9 +77,7 @@ def run(args) -> int:
             study,
             base,
             args.out,
-            workers=args.workers,
-            scheduler=args.scheduler,
-            security=_security(args),
+            **cluster,
             resume=args.resume,
             limit=args.limit,
             progress=not args.quiet,

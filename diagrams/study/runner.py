@@ -2,28 +2,25 @@
 
 The runs go to an embedded `LocalCluster` (one single-threaded process
 worker per core, listening on 127.0.0.1 only) or, with `scheduler=ADDRESS`,
-to an existing cluster (`dask scheduler`, `dask worker`), unchanged. Each
+to an existing cluster (`dask scheduler`, `dask worker`), unchanged
+(`diagrams.parallel`). Each
 finished run is written at once as `rows/sample-NNNNN.parquet` (written to
 a temporary name, then renamed), so a crash, a lost worker or Ctrl-C costs
 at most the runs in flight, and `resume` skips the samples on disk.
 """
 
-import contextlib
-import ipaddress
 import json
 import math
 import os
-import sys
 import time
 import traceback
-import urllib.parse
 
 import pyarrow as pa
 import pyarrow.parquet as pq
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
+from diagrams.parallel import dask_client
 from diagrams.study.config import StudyConfig, sample_scenario
-from systems.model.validation import check
 
 ROWS = "rows"
 STUDY_FILE = "study.yaml"
@@ -164,53 +161,6 @@ def prepare_output(out_dir, study: StudyConfig, base, resume: bool):
             with open(path + ".tmp", "w") as f:
                 f.write(text)
             os.replace(path + ".tmp", path)
-
-
-def _is_loopback(address: str) -> bool:
-    host = urllib.parse.urlparse(address).hostname or ""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
-
-
-@contextlib.contextmanager
-def dask_client(
-    workers: int | None = None, scheduler: str | None = None, security=None, echo=print
-):
-    """A distributed Client: to `scheduler` (with `security`, a
-    distributed.Security, for tls:// addresses) or to an embedded
-    LocalCluster of `workers` process workers bound to 127.0.0.1."""
-    from distributed import Client, LocalCluster
-
-    if scheduler is not None:
-        if scheduler.startswith("tcp://") and not _is_loopback(scheduler):
-            echo(
-                f"warning: {scheduler} is an unencrypted scheduler off this "
-                "machine: anyone who reaches its port can run code on the "
-                "cluster. Prefer tls:// with certificates (see README).",
-                file=sys.stderr,
-            )
-        with Client(scheduler, security=security, timeout="30s") as client:
-            yield client
-        return
-    n = workers or os.cpu_count() or 1
-    check("--workers", n, "an integer >= 1", lambda v: int(v) == v and v >= 1)
-    # Python systems hold the GIL: one single-threaded process per core.
-    with (
-        LocalCluster(
-            n_workers=int(n),
-            threads_per_worker=1,
-            processes=True,
-            host="127.0.0.1",
-            dashboard_address="127.0.0.1:0",
-            silence_logs=40,
-        ) as cluster,
-        Client(cluster) as client,
-    ):
-        yield client
 
 
 def execute(

@@ -1,0 +1,187 @@
+"""Independent runs on Dask distributed: an embedded `LocalCluster` (one
+single-threaded process worker per core, listening on 127.0.0.1 only) by
+default, or an existing cluster by its scheduler's address (`dask scheduler`,
+`dask worker`). `study` and `diagnose` take the same options for it
+(`add_cluster_arguments`)."""
+
+import contextlib
+import ipaddress
+import os
+import signal
+import sys
+import urllib.parse
+
+from systems.model.validation import check
+
+
+def add_cluster_arguments(parser, what: str = "runs"):
+    """--workers | --scheduler, and the client's TLS files."""
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument(
+        "--workers",
+        type=int,
+        help="process workers of the embedded LocalCluster on 127.0.0.1 "
+        f"(default: one per core; 1 runs the {what} in this process)",
+    )
+    where.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="an existing Dask scheduler (tcp://HOST:PORT or tls://HOST:PORT)",
+    )
+    parser.add_argument("--tls-ca-file", help="CA certificate for a tls:// scheduler")
+    parser.add_argument("--tls-cert", help="client certificate for a tls:// scheduler")
+    parser.add_argument("--tls-key", help="client private key for a tls:// scheduler")
+
+
+def cluster_options(args) -> dict:
+    """workers, scheduler and security from `add_cluster_arguments`'s
+    options, checked (ValueError naming the option)."""
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers must be >= 1; got {args.workers}")
+    if args.scheduler is not None and not args.scheduler.startswith(
+        ("tcp://", "tls://")
+    ):
+        raise ValueError(
+            f"--scheduler must be tcp://HOST:PORT or "
+            f"tls://HOST:PORT; got {args.scheduler!r}"
+        )
+    return {
+        "workers": args.workers,
+        "scheduler": args.scheduler,
+        "security": _security(args),
+    }
+
+
+def _security(args):
+    files = (args.tls_ca_file, args.tls_cert, args.tls_key)
+    if not any(files):
+        return None
+    if not all(files):
+        raise ValueError("--tls-ca-file, --tls-cert and --tls-key go together")
+    for name, path in zip(("--tls-ca-file", "--tls-cert", "--tls-key"), files):
+        if not os.path.isfile(path):
+            raise ValueError(f"{name}: no such file {path!r}")
+    from distributed.security import Security
+
+    return Security(
+        tls_ca_file=args.tls_ca_file,
+        tls_client_cert=args.tls_cert,
+        tls_client_key=args.tls_key,
+        require_encryption=True,
+    )
+
+
+def _is_loopback(address: str) -> bool:
+    host = urllib.parse.urlparse(address).hostname or ""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+@contextlib.contextmanager
+def _sigint_ignored():
+    """SIGINT ignored while the block starts processes: they inherit the
+    disposition (and Python installs no KeyboardInterrupt handler where
+    SIGINT is ignored at start-up), so a Ctrl-C in the terminal, which
+    signals the whole process group, reaches only the command, which then
+    cancels the runs instead of losing its workers."""
+    try:
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:  # not the main thread: no handler to set
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+@contextlib.contextmanager
+def dask_client(
+    workers: int | None = None, scheduler: str | None = None, security=None, echo=print
+):
+    """A distributed Client: to `scheduler` (with `security`, a
+    distributed.Security, for tls:// addresses) or to an embedded
+    LocalCluster of `workers` process workers bound to 127.0.0.1."""
+    from distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        if scheduler.startswith("tcp://") and not _is_loopback(scheduler):
+            echo(
+                f"warning: {scheduler} is an unencrypted scheduler off this "
+                "machine: anyone who reaches its port can run code on the "
+                "cluster. Prefer tls:// with certificates (see README).",
+                file=sys.stderr,
+            )
+        with Client(scheduler, security=security, timeout="30s") as client:
+            yield client
+        return
+    n = workers or os.cpu_count() or 1
+    check("--workers", n, "an integer >= 1", lambda v: int(v) == v and v >= 1)
+    # Python systems hold the GIL: one single-threaded process per core.
+    with _sigint_ignored():
+        cluster = LocalCluster(
+            n_workers=int(n),
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address="127.0.0.1:0",
+            silence_logs=40,
+        )
+    with cluster, Client(cluster) as client:
+        yield client
+
+
+def run_calls(
+    calls,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    security=None,
+    progress=None,
+    stop=None,
+    echo=print,
+) -> list:
+    """The results of `calls` ((function, args) pairs of module-level
+    functions and picklable arguments), in their order: one task each on
+    Dask (`dask_client`), or in this process, one after the other, when
+    `workers` is 1 and there is no `scheduler`. `progress` (a tqdm bar) is
+    advanced per finished call. When `stop()` turns true (read between calls
+    in this process, twice a second on Dask) the calls not finished are
+    cancelled, and their results are None. A call's exception is raised
+    here."""
+    results = [None] * len(calls)
+    if scheduler is None and workers == 1:
+        for k, (function, args) in enumerate(calls):
+            if stop is not None and stop():
+                break
+            results[k] = function(*args)
+            if progress is not None:
+                progress.update(1)
+        return results
+    from distributed import wait
+
+    with dask_client(workers, scheduler, security, echo) as client:
+        futures = {
+            client.submit(function, *args, pure=False): k
+            for k, (function, args) in enumerate(calls)
+        }
+        pending = set(futures)
+        while pending:
+            if stop is not None and stop():
+                client.cancel(list(pending))
+                break
+            try:
+                finished, pending = wait(
+                    pending, timeout=0.5, return_when="FIRST_COMPLETED"
+                )
+            except TimeoutError:
+                continue
+            for future in finished:
+                results[futures[future]] = future.result()
+                if progress is not None:
+                    progress.update(1)
+    return results
