@@ -162,26 +162,32 @@ def run_calls(
             if progress is not None:
                 progress.update(1)
         return results
-    from distributed import wait
-
     with dask_client(workers, scheduler, security, echo) as client:
         futures = {
             client.submit(function, *args, pure=False): k
             for k, (function, args) in enumerate(calls)
         }
-        pending = set(futures)
-        while pending:
-            if stop is not None and stop():
-                client.cancel(list(pending))
-                break
-            try:
-                finished, pending = wait(
-                    pending, timeout=0.5, return_when="FIRST_COMPLETED"
-                )
-            except TimeoutError:
-                continue
-            for future in finished:
-                results[futures[future]] = future.result()
-                if progress is not None:
-                    progress.update(1)
+        for future in finished_futures(client, futures, stop):
+            results[futures[future]] = future.result()
+            if progress is not None:
+                progress.update(1)
     return results
+
+
+def finished_futures(client, futures, stop=None):
+    """Yields `futures` as they finish. When `stop()` (read twice a second)
+    turns true, cancels those not finished and ends: fewer are yielded."""
+    from distributed import wait
+
+    pending = set(futures)
+    while pending:
+        if stop is not None and stop():
+            client.cancel(list(pending))
+            return
+        try:
+            finished, pending = wait(
+                pending, timeout=0.5, return_when="FIRST_COMPLETED"
+            )
+        except TimeoutError:
+            continue
+        yield from finished

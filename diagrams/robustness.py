@@ -9,12 +9,13 @@ plant's parameters change alone (the diagnosis keeps the nominal ones).
 
 import argparse
 import dataclasses
-import json
 import math
+import os
 import sys
 
 from diagrams.analysis.diagnosis import summarize
-from diagrams.diagnosis import DiagnosisConfig, false_alarm_run, run_matrix
+from diagrams.diagnosis import DiagnosisConfig, false_alarm_run, matrix_calls
+from diagrams.parallel import run_calls
 from diagrams.report import write_json
 from systems.model.files import write_text_atomically
 from systems.model.parameters import YoubotParameters
@@ -76,24 +77,57 @@ _SPREAD = "start headings -180..180 deg"
 _DIRECTIONS = ("1a", "1b", "2a", "2b")
 
 
-def run_case(name, false_alarm_runs=100, seed=0, strategies=("tables", "bank")):
-    """{strategy: summary} of one case: every fault set from every first
-    direction, and `false_alarm_runs` fault-free diagnoses."""
+def case_calls(name, false_alarm_runs=100, seed=0, strategies=("tables", "bank")):
+    """One case's runs as (function, args) pairs (`diagrams.parallel`):
+    {strategy: every fault set from every first direction, "fault_free":
+    `false_alarm_runs` fault-free diagnoses}."""
     config = CASES[name](DiagnosisConfig()).validate()
     headings = None
     if name == _SPREAD:
         headings = [math.radians(-180 + 36 * k) for k in range(11)]
-    runs = {s: run_matrix(s, config, seed, start_headings=headings) for s in strategies}
-    fault_free = []
+    calls = {
+        s: matrix_calls(s, config, seed, start_headings=headings) for s in strategies
+    }
+    calls["fault_free"] = []
     for k in range(false_alarm_runs):
         cfg = config
         if name == _SPREAD:
             heading = math.radians(-180 + 360 * k / max(false_alarm_runs - 1, 1))
             cfg = dataclasses.replace(config, start_pose=(0.0, 0.0, heading))
-        fault_free.append(
-            false_alarm_run(cfg, seed + 1000 + k, _DIRECTIONS[k % len(_DIRECTIONS)])
+        calls["fault_free"].append(
+            (false_alarm_run, (cfg, seed + 1000 + k, _DIRECTIONS[k % len(_DIRECTIONS)]))
         )
-    return {s: summarize(runs[s], fault_free, s) for s in strategies}
+    return calls
+
+
+def run_cases(
+    names,
+    false_alarm_runs=100,
+    seed=0,
+    strategies=("tables", "bank"),
+    workers=1,
+    progress=None,
+):
+    """{case: {strategy: summary}}: every run of every case in one batch on
+    `workers` (`diagrams.parallel.run_calls`; 1: in this process)."""
+    groups = {n: case_calls(n, false_alarm_runs, seed, strategies) for n in names}
+    calls = [c for group in groups.values() for runs in group.values() for c in runs]
+    if progress is not None:
+        progress.total = len(calls)
+        progress.refresh()
+    results = iter(run_calls(calls, workers=workers, progress=progress))
+    summaries = {}
+    for name, group in groups.items():
+        done = {key: [next(results) for _ in runs] for key, runs in group.items()}
+        summaries[name] = {
+            s: summarize(done[s], done["fault_free"], s) for s in strategies
+        }
+    return summaries
+
+
+def run_case(name, false_alarm_runs=100, seed=0, strategies=("tables", "bank")):
+    """{strategy: summary} of one case, in this process."""
+    return run_cases([name], false_alarm_runs, seed, strategies)[name]
 
 
 def markdown(results) -> str:
@@ -156,11 +190,29 @@ def main(argv=None) -> int:
         default=0,
         help="noise seed, >= 0 (default 0)",
     )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        help="process workers of the embedded Dask LocalCluster, >= 1 (default: "
+        "one per core; 1 runs in this process)",
+    )
     args = parser.parse_args(argv)
-    results = {}
-    for name in args.cases:
-        results[name] = run_case(name, args.false_alarm_runs, args.seed)
-        print(name, json.dumps(results[name]), file=sys.stderr, flush=True)
+    if args.workers is not None and args.workers < 1:
+        parser.error(f"--workers must be >= 1; got {args.workers}")
+    folder = os.path.dirname(os.path.abspath(args.out))
+    if not os.path.isdir(folder):
+        parser.error(f"--out {args.out}: no such folder {folder!r}")
+    from tqdm import tqdm
+
+    with tqdm(desc="robustness", unit="run") as bar:
+        results = run_cases(
+            args.cases,
+            args.false_alarm_runs,
+            args.seed,
+            workers=args.workers,
+            progress=bar,
+        )
     write_json(args.out.rsplit(".", 1)[0] + ".json", results)
     write_text_atomically(args.out, markdown(results))
     print(markdown(results))

@@ -19,7 +19,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from pydrake.common.yaml import yaml_dump_typed, yaml_load_typed
 
-from diagrams.parallel import dask_client
+from diagrams.parallel import dask_client, finished_futures
 from diagrams.study.config import StudyConfig, sample_scenario
 
 ROWS = "rows"
@@ -181,7 +181,6 @@ def execute(
     given) and returns counts of this execution. When `stop()` (read twice a
     second) turns true, the runs in flight are cancelled and counts has
     ``interrupted``; every finished row stays on disk."""
-    from distributed import wait
     from tqdm import tqdm
 
     prepare_output(out_dir, study, base, resume)
@@ -204,25 +203,15 @@ def execute(
             for i in todo
         ]
         bar = tqdm(total=len(todo), desc=study.name, unit="run", disable=not progress)
-        pending = set(futures)
         with bar:
-            while pending:
-                if stop is not None and stop():
-                    client.cancel(list(pending))
-                    counts["interrupted"] = True
-                    break
-                try:
-                    finished, pending = wait(
-                        pending, timeout=0.5, return_when="FIRST_COMPLETED"
-                    )
-                except TimeoutError:
-                    continue
-                for future in finished:
-                    row = _result_row(future)
-                    write_row(out_dir, row)
-                    counts["ok" if row["status"] == "ok" else "failed"] += 1
-                    bar.update(1)
-                    bar.set_postfix(done=counts["ok"], failed=counts["failed"])
+            for future in finished_futures(client, futures, stop):
+                row = _result_row(future)
+                write_row(out_dir, row)
+                counts["ok" if row["status"] == "ok" else "failed"] += 1
+                bar.update(1)
+                bar.set_postfix(done=counts["ok"], failed=counts["failed"])
+        if counts["ok"] + counts["failed"] < len(todo):
+            counts["interrupted"] = True
     return counts
 
 
