@@ -579,7 +579,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     from diagrams.parallel import add_cluster_arguments
 
-    add_cluster_arguments(diagnose)
+    add_cluster_arguments(diagnose, one_in_process=True)
     diagnose.set_defaults(func=_cmd_diagnose)
 
     from diagrams.study.command import add_parser as add_study_parser

@@ -14,14 +14,16 @@ import urllib.parse
 from systems.model.validation import check
 
 
-def add_cluster_arguments(parser, what: str = "runs"):
-    """--workers | --scheduler, and the client's TLS files."""
+def add_cluster_arguments(parser, one_in_process: bool = False):
+    """--workers | --scheduler, and the client's TLS files; with
+    `one_in_process`, --workers 1 means no cluster (`run_calls`)."""
     where = parser.add_mutually_exclusive_group()
+    one = "; 1 runs them in this process" if one_in_process else ""
     where.add_argument(
         "--workers",
         type=int,
         help="process workers of the embedded LocalCluster on 127.0.0.1 "
-        f"(default: one per core; 1 runs the {what} in this process)",
+        f"(default: one per core{one})",
     )
     where.add_argument(
         "--scheduler",

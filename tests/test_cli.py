@@ -332,6 +332,18 @@ BAD_INPUTS = [
         ["--plant-params", "p.yaml", "total_mass_kg = -3.0", "> 0"],
     ),
     (
+        "diagnose-workers-zero",
+        {},
+        ["diagnose", "--workers", "0", *OUT],
+        ["--workers", ">= 1", "got 0"],
+    ),
+    (
+        "diagnose-scheduler-scheme",
+        {},
+        ["diagnose", "--scheduler", "localhost:8786", *OUT],
+        ["--scheduler", "tcp://HOST:PORT", "'localhost:8786'"],
+    ),
+    (
         "repeats-zero",
         {},
         ["bench", "--repeats", "0"],
