@@ -1,7 +1,7 @@
 """Instructions per simulated second, counted by valgrind's callgrind: speed
 figures that do not drift with a shared host, nor change with the machine.
 
-    python scripts/count_instructions.py [closed_loop plant camera_loop]
+    python scripts/count_instructions.py [closed_loop plant]
 
 Each workload runs twice in a child process under callgrind, for a short and
 a long duration (the same set-up and imports both times); the difference of
@@ -10,7 +10,9 @@ millions of instructions a simulated second. `mecanum-ftc bench` gives the
 wall-clock figures (and the probes that gauge the machine); the same code
 gives the same counts here on any x86-64 machine with this venv, so two
 versions of the code can be compared across sessions and machines. Under
-callgrind a workload runs about 50x slower: the camera loop takes minutes.
+callgrind a workload runs about 50x slower. The camera loop is left out: its
+counts are not repeatable (the renderer's and OpenCV's threads; a 1 s run
+counted more than a 2 s one).
 """
 
 import argparse
@@ -26,7 +28,6 @@ import sys
 DURATIONS = {
     "closed_loop": (1.0, 6.0),
     "plant": (4.0, 8.0),
-    "camera_loop": (1.0, 2.0),
 }
 
 
@@ -41,7 +42,6 @@ def _run_workload(name: str, duration_s: float) -> None:
     from diagrams.scenario import load_scenario
 
     scenario = load_scenario("scenario1")
-    scenario.camera.enabled = name == "camera_loop"
     scenario.duration_s = duration_s
     simulate_scenario(scenario)
 

@@ -780,7 +780,7 @@ def test_the_instruction_count_script_names_its_workloads(capsys):
     assert exit_.value.code == 2
     error = capsys.readouterr().err.splitlines()[-1]
     assert "'camera'" in error
-    assert "closed_loop, plant, camera_loop" in error
+    assert "must be one of closed_loop, plant" in error
 
 
 def test_the_drake_probe_times_its_steps():
