@@ -34,7 +34,7 @@ from systems.diagnosis.hypothesis_bank import BankConfig, HypothesisBank
 from systems.diagnosis.residuals import ResidualConfig, ResidualGenerator
 from systems.model.faults import HYPOTHESES, OUTCOMES, PENDING
 from systems.model.mecanum_model import MecanumModel
-from systems.model.motions import MotionConfig
+from systems.model.motions import DIRECTIONS, MotionConfig
 from systems.model.parameters import YoubotParameters
 from systems.model.validation import check
 from systems.plant.slip_plant import MecanumSlipPlant
@@ -49,6 +49,10 @@ ISOLATOR_OUTPUTS = ("outcome", "fault_state", "ambiguity", "decided", "motion_re
 #: "partial" (`effectiveness` times the torque) and "locked" (the rotor is
 #: stuck: the wheel cannot turn and slides when forced).
 FAULT_KINDS = ("loss", "partial", "locked")
+
+
+#: The first motions of a diagnosis, in the order the runs take them.
+FIRST_DIRECTIONS = tuple(DIRECTIONS)
 
 
 @dataclasses.dataclass
@@ -548,7 +552,7 @@ def matrix_calls(
     strategy: str,
     config: DiagnosisConfig | None = None,
     seed: int = 0,
-    directions=("1a", "1b", "2a", "2b"),
+    directions=FIRST_DIRECTIONS,
     start_headings=None,
 ) -> list:
     """The runs of :func:`run_matrix` as (run_diagnosis, args) pairs, for
@@ -572,9 +576,9 @@ def matrix_calls(
 def false_alarm_calls(config: DiagnosisConfig, runs: int, seed: int = 0) -> list:
     """`runs` fault-free runs (:func:`false_alarm_run`, seeds seed + 1000 +
     k, the first directions in turn) as (function, args) pairs."""
-    directions = ("1a", "1b", "2a", "2b")
+    n = len(FIRST_DIRECTIONS)
     return [
-        (false_alarm_run, (config, seed + 1000 + k, directions[k % 4]))
+        (false_alarm_run, (config, seed + 1000 + k, FIRST_DIRECTIONS[k % n]))
         for k in range(runs)
     ]
 
@@ -583,7 +587,7 @@ def run_matrix(
     strategy: str,
     config: DiagnosisConfig | None = None,
     seed: int = 0,
-    directions=("1a", "1b", "2a", "2b"),
+    directions=FIRST_DIRECTIONS,
     progress=None,
     stop=None,
     start_headings=None,

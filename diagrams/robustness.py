@@ -14,7 +14,12 @@ import os
 import sys
 
 from diagrams.analysis.diagnosis import summarize
-from diagrams.diagnosis import DiagnosisConfig, false_alarm_run, matrix_calls
+from diagrams.diagnosis import (
+    FIRST_DIRECTIONS,
+    DiagnosisConfig,
+    false_alarm_run,
+    matrix_calls,
+)
 from diagrams.parallel import run_calls
 from diagrams.report import write_json
 from systems.model.files import write_text_atomically
@@ -74,7 +79,6 @@ CASES = {
     "locked wheels": lambda c: dataclasses.replace(c, fault_kind="locked"),
 }
 _SPREAD = "start headings -180..180 deg"
-_DIRECTIONS = ("1a", "1b", "2a", "2b")
 
 
 def case_calls(name, false_alarm_runs=100, seed=0, strategies=("tables", "bank")):
@@ -95,7 +99,10 @@ def case_calls(name, false_alarm_runs=100, seed=0, strategies=("tables", "bank")
             heading = math.radians(-180 + 360 * k / max(false_alarm_runs - 1, 1))
             cfg = dataclasses.replace(config, start_pose=(0.0, 0.0, heading))
         calls["fault_free"].append(
-            (false_alarm_run, (cfg, seed + 1000 + k, _DIRECTIONS[k % len(_DIRECTIONS)]))
+            (
+                false_alarm_run,
+                (cfg, seed + 1000 + k, FIRST_DIRECTIONS[k % len(FIRST_DIRECTIONS)]),
+            )
         )
     return calls
 
