@@ -197,16 +197,18 @@ def _cmd_diagnose(args) -> int:
 def _cmd_fault_matrix(args) -> int:
     from diagrams.fault_matrix import default_cases, run_cases, write_fault_matrix
     from diagrams.output import output_directory
+    from diagrams.parallel import cluster_options
     from systems.model.faults import FAULT_KINDS
 
+    cluster = cluster_options(args)
     cases = default_cases(args.kinds or FAULT_KINDS, pairs=args.pairs)
 
     def echo(line):
         if not args.quiet:
             print(line, file=sys.stderr, flush=True)
 
-    with stop_on_sigint("stopping the current case", args.quiet) as stop:
-        runs = run_cases(cases, stop=stop, echo=echo)
+    with stop_on_sigint("cancelling the cases not finished", args.quiet) as stop:
+        runs = run_cases(cases, stop=stop, echo=echo, **cluster)
         if not runs:
             print(
                 "interrupted before the first case ended; nothing written",
@@ -611,6 +613,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_false",
         help="single faults only (leave out the six pairs)",
     )
+    add_cluster_arguments(matrix, one_in_process=True)
     matrix.set_defaults(func=_cmd_fault_matrix)
 
     bench = sub.add_parser(

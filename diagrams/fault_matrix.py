@@ -190,28 +190,36 @@ class CaseRun:
     logs: Logs
 
 
-def run_cases(cases, stop=None, echo=None) -> list[CaseRun]:
-    """Simulates `cases` in order; `echo` (a callable) gets the table's
-    header and then each case's row as it ends. `stop` (a callable, see
-    `simulate_scenario`) cuts the running case short and ends the batch:
-    that case is left out (an incomplete run is not a result), the cases
-    before it are returned."""
+def simulate_case(case: Case) -> CaseRun:
+    """One case, simulated to its end."""
     from diagrams.closed_loop import simulate_scenario
 
-    runs = []
+    run = simulate_scenario(case.scenario)
+    return CaseRun(case.name, run.scenario, run.logs)
+
+
+def run_cases(cases, stop=None, echo=None, **cluster) -> list[CaseRun]:
+    """Simulates `cases`, each in full, with `diagrams.parallel.run_calls`
+    (`cluster`: its workers, scheduler and security; default one process per
+    core) and returns them in order; `echo` (a callable) gets the table's
+    header and then each case's row as it ends. When `stop()` turns true
+    the cases not finished are left out (an incomplete run is not a
+    result)."""
+    from diagrams.parallel import run_calls
+
+    def row(k, run):
+        summary = summarize_scenario(run.scenario, run.logs)
+        echo(table_row(run.name, summary, check_case(summary)))
+
     if echo is not None:
         echo(table_header())
-    for case in cases:
-        if stop is not None and stop():
-            break
-        run = simulate_scenario(case.scenario, stop=stop)
-        if run.logs.records["interrupted"]:
-            break
-        runs.append(CaseRun(case.name, run.scenario, run.logs))
-        if echo is not None:
-            summary = summarize_scenario(run.scenario, run.logs)
-            echo(table_row(case.name, summary, check_case(summary)))
-    return runs
+    runs = run_calls(
+        [(simulate_case, (case,)) for case in cases],
+        on_result=None if echo is None else row,
+        stop=stop,
+        **cluster,
+    )
+    return [run for run in runs if run is not None]
 
 
 # ---------------------------------------------------------- writing, report

@@ -1,8 +1,8 @@
 """Independent runs on Dask distributed: an embedded `LocalCluster` (one
 single-threaded process worker per core, listening on 127.0.0.1 only) by
 default, or an existing cluster by its scheduler's address (`dask scheduler`,
-`dask worker`). `study` and `diagnose` take the same options for it
-(`add_cluster_arguments`)."""
+`dask worker`). `study`, `diagnose` and `fault-matrix` take the same options
+for it (`add_cluster_arguments`)."""
 
 import contextlib
 import ipaddress
@@ -144,25 +144,32 @@ def run_calls(
     scheduler: str | None = None,
     security=None,
     progress=None,
+    on_result=None,
     stop=None,
     echo=print,
 ) -> list:
     """The results of `calls` ((function, args) pairs of module-level
     functions and picklable arguments), in their order: one task each on
     Dask (`dask_client`), or in this process, one after the other, when
-    `workers` is 1 and there is no `scheduler`. `progress` (a tqdm bar) is
-    advanced per finished call. When `stop()` turns true (read between calls
-    in this process, twice a second on Dask) the calls not finished are
-    cancelled, and their results are None. A call's exception is raised
-    here."""
+    `workers` is 1 and there is no `scheduler`. As each call finishes,
+    `progress` (a tqdm bar) is advanced and `on_result(k, result)` called.
+    When `stop()` turns true (read between calls in this process, twice a
+    second on Dask) the calls not finished are cancelled, and their results
+    are None. A call's exception is raised here."""
     results = [None] * len(calls)
+
+    def finished(k, result):
+        results[k] = result
+        if progress is not None:
+            progress.update(1)
+        if on_result is not None:
+            on_result(k, result)
+
     if scheduler is None and workers == 1:
         for k, (function, args) in enumerate(calls):
             if stop is not None and stop():
                 break
-            results[k] = function(*args)
-            if progress is not None:
-                progress.update(1)
+            finished(k, function(*args))
         return results
     with dask_client(workers, scheduler, security, echo) as client:
         futures = {
@@ -170,9 +177,7 @@ def run_calls(
             for k, (function, args) in enumerate(calls)
         }
         for future in finished_futures(client, futures, stop):
-            results[futures[future]] = future.result()
-            if progress is not None:
-                progress.update(1)
+            finished(futures[future], future.result())
     return results
 
 

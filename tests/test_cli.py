@@ -662,6 +662,23 @@ def test_ctrl_c_stops_diagnose_and_writes_the_runs_done(tmp_path, workers):
     assert os.listdir(tmp_path) == ["d"]
 
 
+def test_ctrl_c_cancels_the_fault_cases_not_finished(tmp_path):
+    out = tmp_path / "m"
+    command = Command(
+        ["fault-matrix", "--kinds", "loss", "--no-pairs", "--out", str(out)]
+    )
+    command.wait_for_progress(r"single_(\d)_loss +yes", 1)  # a row: a case ended
+    command.interrupt(group=True)
+    status, _ = command.finish()
+    assert status == 130, command.stderr[-2000:]
+    assert "interrupted: cancelling the cases not finished" in command.stderr
+    assert "Traceback" not in command.stderr
+    report = json.loads((out / "fault_matrix.json").read_text())
+    assert report["interrupted"] is True
+    assert 1 <= len(report["cases"]) < 4
+    assert sorted(os.listdir(out / "cases")) == sorted(report["cases"])
+
+
 def test_diagnose_gives_the_same_report_on_workers_and_in_process(tmp_path):
     reports = {}
     for workers in ("1", "2"):
