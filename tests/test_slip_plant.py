@@ -279,3 +279,48 @@ def test_state_selectors_give_the_plant_outputs_and_belong_to_one_plant():
         np.testing.assert_array_equal(
             port.Eval(port.get_system().GetMyContextFromRoot(root)), expected
         )
+
+
+def test_derivatives_reuse_the_last_solution_only_at_its_state_mode_and_torque():
+    # As a step starts, Drake notes a change that changes no value; the
+    # plant then reuses the solution its witnesses computed there. A
+    # different torque, state or mode must solve anew.
+    plant = MecanumSlipPlant(P)
+    context = plant.CreateDefaultContext()
+    torque = plant.GetInputPort("applied_torque")
+    torque.FixValue(context, [0.2, -0.1, 0.3, 0.05])
+    plant.SetRollingVelocity(context, [0.1, 0.05, 0.2])
+    solves = []
+    response = plant.model.response
+    plant.model.response = lambda *args: solves.append(1) or response(*args)
+
+    reference = MecanumSlipPlant(P)
+
+    def derivatives():
+        """The plant's derivatives at `context`, and another plant's there."""
+        fresh = reference.CreateDefaultContext()
+        fresh.SetTimeStateAndParametersFrom(context)
+        reference.GetInputPort("applied_torque").FixValue(fresh, torque.Eval(context))
+        reused = plant.EvalTimeDerivatives(context).CopyToVector()
+        return reused, reference.EvalTimeDerivatives(fresh).CopyToVector()
+
+    plant.GetOutputPort("contact_forces").Eval(context)  # the cached solution
+    assert len(solves) == 1
+    context.get_mutable_continuous_state_vector()  # changed, the same values
+    reused, fresh = derivatives()
+    assert len(solves) == 1
+    np.testing.assert_array_equal(reused, fresh)
+    for change in (
+        lambda: torque.FixValue(context, [0.2, -0.1, 0.3, 0.06]),
+        lambda: plant.SetRollingVelocity(context, [0.1, 0.05, 0.21]),
+        lambda: context.get_mutable_discrete_state_vector().SetAtIndex(
+            7,
+            plant.model.mode((1, 0, 0, 0)).index,  # the mode index
+        ),
+    ):
+        plant.GetOutputPort("contact_forces").Eval(context)
+        change()
+        before = len(solves)
+        reused, fresh = derivatives()
+        assert len(solves) == before + 1
+        np.testing.assert_array_equal(reused, fresh)

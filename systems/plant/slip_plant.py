@@ -147,6 +147,11 @@ class MecanumSlipPlant(LeafSystem):
         self._stick_limit = self.model.stick_force_limit
         self._torque_limit = self.params.torque_limit_Nm
         self._scratch = np.zeros(_SOLUTION_SIZE)
+        # The last solution the cache computed, and what it was computed
+        # from (time, then the key of _inputs_key).
+        self._solved = np.zeros(_SOLUTION_SIZE)
+        self._solved_time = math.nan
+        self._solved_key = None
 
         self._xc = self.DeclareContinuousState(NUM_STATES)
         self._xd = self.DeclareDiscreteState(
@@ -329,7 +334,20 @@ class MecanumSlipPlant(LeafSystem):
 
     # ------------------------------------------------------------ dynamics
     def _calc_solution(self, context, value):
-        self._solve(context, value.get_mutable_value())
+        solution = value.get_mutable_value()
+        self._solve(context, solution)
+        self._solved[:] = solution
+        self._solved_time = context.get_time()
+        self._solved_key = self._inputs_key(context)
+
+    def _inputs_key(self, context) -> tuple:
+        """What a solution depends on: the continuous state, the mode and
+        the applied torque (bytes, compared exactly)."""
+        return (
+            context.get_continuous_state_vector().value().tobytes(),
+            context.get_discrete_state_vector().GetAtIndex(_MODE_INDEX),
+            self._tau_port.Eval(context).tobytes(),
+        )
 
     def _solve(self, context, out):
         """The solution (layout above) at `context`, into `out`."""
@@ -350,14 +368,24 @@ class MecanumSlipPlant(LeafSystem):
         out[WHEEL_ANGLES] = q_dot[WHEELS]
 
     def DoCalcTimeDerivatives(self, context, derivatives):
-        if self._solution.is_out_of_date(context):
+        if not self._solution.is_out_of_date(context):
+            derivatives.SetFromVector(self._solution.Eval(context)[_XDOT])
+        elif (
+            context.get_time() == self._solved_time
+            and self._inputs_key(context) == self._solved_key
+        ):
+            # As a step starts, Drake notes a change of the time (and so of
+            # the applied torque, its primitives' outputs depend on time)
+            # that changes no value: the first stage is where the witnesses
+            # solved at the end of the last step (one solve in four in a
+            # closed loop).
+            derivatives.SetFromVector(self._solved[_XDOT])
+        else:
             # The integrator's stages are contexts that nothing else reads
             # (the witnesses are evaluated at the step's ends): solving into
             # a scratch array skips the cache's round trip.
             self._solve(context, self._scratch)
             derivatives.SetFromVector(self._scratch[_XDOT])
-        else:
-            derivatives.SetFromVector(self._solution.Eval(context)[_XDOT])
 
     def _calc_power(self, context, out):
         q_dot = self._x(context)[VELOCITIES]
