@@ -4,13 +4,15 @@
 #   make bench  print the speed figures as JSON
 #   make instructions  print instructions per simulated second (valgrind),
 #               speed figures that do not drift with the host
+#   make floor  print the closed loop's speed with its numerics made free:
+#               the most that faster numerics alone could give here
 #   make notebooks  execute every notebook in place (full versions), so that
 #               the committed files carry their figures
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 STAMP := $(VENV)/.installed
 
-.PHONY: setup run test test-all bench instructions notebooks clean
+.PHONY: setup run test test-all bench instructions floor notebooks clean
 
 setup: $(STAMP)
 
@@ -38,6 +40,9 @@ bench: $(STAMP)
 
 instructions: $(STAMP)
 	$(VENV)/bin/python scripts/count_instructions.py
+
+floor: $(STAMP)
+	$(VENV)/bin/python scripts/drake_floor.py
 
 notebooks: $(STAMP)
 	$(VENV)/bin/python scripts/run_notebooks.py

@@ -829,3 +829,28 @@ def test_the_live_view_moves_the_robot_of_the_replay_scene():
     packed = meshcat._GetPackedTransform("robot")
     # msgpack writes doubles big-endian.
     assert struct.pack(">d", x) in packed and struct.pack(">d", y) in packed
+
+
+def test_the_floor_script_makes_the_numerics_free_and_keeps_the_steps():
+    from diagrams.closed_loop import simulate_scenario
+
+    spec = importlib.util.spec_from_file_location(
+        "drake_floor", os.path.join(ROOT, "scripts", "drake_floor.py")
+    )
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    scenario = load_scenario("scenario1")
+    scenario.duration_s = 0.5
+    with script.numerics_free():
+        free = simulate_scenario(scenario)
+    # Nothing is computed: the robot rests at its start, no torque is asked.
+    np.testing.assert_array_equal(
+        free.logs["pose"], [scenario.start] * len(free.logs.time)
+    )
+    assert not free.logs["torque_command"].any()
+    # Still one integrator step (at least) per controller sample.
+    period = scenario.controller_config().period_s
+    assert free.logs.records["integrator_steps"] >= scenario.duration_s / period
+    # And restored after the block: the robot drives off.
+    shipped = simulate_scenario(scenario)
+    assert np.abs(shipped.logs["pose"][-1] - scenario.start).max() > 1e-4
