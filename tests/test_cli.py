@@ -854,3 +854,30 @@ def test_the_floor_script_makes_the_numerics_free_and_keeps_the_steps():
     # And restored after the block: the robot drives off.
     shipped = simulate_scenario(scenario)
     assert np.abs(shipped.logs["pose"][-1] - scenario.start).max() > 1e-4
+
+
+def test_ctrl_c_stops_a_study_in_this_process_and_resume_finishes_it(tmp_path):
+    out = tmp_path / "q"
+    command = Command(["study", "quick", "--workers", "1", "--out", str(out)])
+    command.wait_for_progress(r"\| (\d+)/20 ", 2)
+    command.interrupt(group=True)
+    status, stdout = command.finish()
+    assert status == 130, command.stderr[-2000:]
+    assert "interrupted: cancelling the runs in flight" in command.stderr
+    assert "Dask" not in command.stderr  # no cluster was started
+    assert "Traceback" not in command.stderr
+    counts = json.loads(stdout)["this_execution"]
+    assert counts["interrupted"] is True
+    # The run cut short is no row (not a "timeout" one): every row on disk
+    # is a finished run.
+    rows = sorted(os.listdir(out / "rows"))
+    assert 2 <= len(rows) == counts["ok"] + counts["failed"] < 20
+    from diagrams.study.runner import read_rows
+
+    assert {row["status"] for row in read_rows(out)} == {"ok"}
+    status, stdout = Command(
+        ["study", "quick", "--workers", "1", "--resume", "--quiet", "--out", str(out)]
+    ).finish()
+    assert status == 0
+    assert json.loads(stdout)["this_execution"]["skipped"] == len(rows)
+    assert len(os.listdir(out / "rows")) == 20

@@ -1,10 +1,10 @@
-"""Study throughput on 1 and on N process workers (a script, not a test):
+"""Study throughput in this process (`--workers 1`) and on N process
+workers (a script, not a test):
 
     python -m diagrams.study.bench [--study quick] [--runs 60] [--workers 2]
 
 prints JSON with runs per second for each and their ratio (the cluster's
-start-up is included, so few runs understate the ratio: 20 quick runs gave
-1.67x, 60 gave 1.84x on this 2-core machine). Run it on an otherwise idle
+start-up is included, so few runs understate the ratio). Run it on an otherwise idle
 machine: the ratio measures how well the workers use the
 cores, and other load on them lowers it.
 """

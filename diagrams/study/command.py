@@ -18,7 +18,7 @@ def add_parser(sub, parents=()):
     )
     study.add_argument("study", help="study YAML file or shipped name")
     study.add_argument("--out", required=True, help="output folder")
-    add_cluster_arguments(study)
+    add_cluster_arguments(study, one_in_process=True)
     study.add_argument(
         "--resume",
         action="store_true",

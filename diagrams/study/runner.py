@@ -3,7 +3,8 @@
 The runs go to an embedded `LocalCluster` (one single-threaded process
 worker per core, listening on 127.0.0.1 only) or, with `scheduler=ADDRESS`,
 to an existing cluster (`dask scheduler`, `dask worker`), unchanged
-(`diagrams.parallel`). Each
+(`diagrams.parallel`); with `workers=1` and no scheduler they run in this
+process, one after the other. Each
 finished run is written at once as `rows/sample-NNNNN.parquet` (written to
 a temporary name, then renamed), so a crash, a lost worker or Ctrl-C costs
 at most the runs in flight, and `resume` skips the samples on disk.
@@ -60,12 +61,13 @@ def _flatten(prefix: str, value, out: dict):
         out[key] = float(value)
 
 
-def run_sample(study: StudyConfig, base, index: int) -> dict:
+def run_sample(study: StudyConfig, base, index: int, stop=None) -> dict:
     """One run (executed on a worker): its drawn parameters, status ("ok",
     "failed" with the error, "timeout", "infeasible"), wall time and every
     summary figure. Never raises for a failing run. `base` is the base
     ScenarioConfig or its YAML text (what is sent to workers: Drake's
-    SimulatorConfig inside it does not pickle)."""
+    SimulatorConfig inside it does not pickle). `stop()` turning true ends
+    the simulation early, as the timeout does (the row is then no result)."""
     from diagrams.scenario import ScenarioConfig
     from diagrams.study.config import InfeasibleSample
 
@@ -76,7 +78,7 @@ def run_sample(study: StudyConfig, base, index: int) -> dict:
             base = yaml_load_typed(schema=ScenarioConfig, data=base).validate()
         scenario, drawn = sample_scenario(study, base, index)
         row.update(drawn)
-        summary = simulate_summary(scenario, study.timeout_s)
+        summary = simulate_summary(scenario, study.timeout_s, stop)
         _flatten("", summary, row)
         row["status"] = "ok"
         row["error"] = None
@@ -94,16 +96,18 @@ def run_sample(study: StudyConfig, base, index: int) -> dict:
     return row
 
 
-def simulate_summary(scenario, timeout_s: float) -> dict:
-    """Simulates `scenario` (at most `timeout_s` of wall time) and returns
-    its summary.json contents."""
+def simulate_summary(scenario, timeout_s: float, stop=None) -> dict:
+    """Simulates `scenario` (at most `timeout_s` of wall time, and until
+    `stop()` turns true) and returns its summary.json contents."""
     from diagrams.analysis.scenario import summarize_scenario
     from diagrams.closed_loop import simulate_scenario
 
     start = time.perf_counter()
-    run = simulate_scenario(
-        scenario, stop=lambda: time.perf_counter() - start > timeout_s
-    )
+
+    def out_of_time() -> bool:
+        return time.perf_counter() - start > timeout_s or (stop is not None and stop())
+
+    run = simulate_scenario(scenario, stop=out_of_time)
     if run.logs.records["interrupted"]:
         raise TimeoutError(
             f"stopped at t = {run.time[-1]:.3f} s by the wall-time limit of "
@@ -191,27 +195,39 @@ def execute(
     if not todo:
         echo(f"{out_dir}: all {total} samples done; nothing to run")
         return counts
-    with dask_client(workers, scheduler, security, echo) as client:
-        link = getattr(client, "dashboard_link", None)
-        if link:
-            echo(f"Dask dashboard: {link}")
-        base_text = yaml_dump_typed(base)
-        futures = [
-            client.submit(
-                run_sample, study, base_text, i, key=f"sample-{i}", pure=False
-            )
-            for i in todo
-        ]
-        bar = tqdm(total=len(todo), desc=study.name, unit="run", disable=not progress)
-        with bar:
-            for future in finished_futures(client, futures, stop):
-                row = _result_row(future)
-                write_row(out_dir, row)
-                counts["ok" if row["status"] == "ok" else "failed"] += 1
-                bar.update(1)
-                bar.set_postfix(done=counts["ok"], failed=counts["failed"])
-        if counts["ok"] + counts["failed"] < len(todo):
-            counts["interrupted"] = True
+    bar = tqdm(total=len(todo), desc=study.name, unit="run", disable=not progress)
+
+    def record(row):
+        write_row(out_dir, row)
+        counts["ok" if row["status"] == "ok" else "failed"] += 1
+        bar.update(1)
+        bar.set_postfix(done=counts["ok"], failed=counts["failed"])
+
+    base_text = yaml_dump_typed(base)  # what every run reads, here or remote
+    with bar:
+        if scheduler is None and workers == 1:
+            for i in todo:
+                if stop is not None and stop():
+                    break
+                row = run_sample(study, base_text, i, stop)
+                if stop is not None and stop():
+                    break  # cut short: not a result (--resume runs it again)
+                record(row)
+        else:
+            with dask_client(workers, scheduler, security, echo) as client:
+                link = getattr(client, "dashboard_link", None)
+                if link:
+                    echo(f"Dask dashboard: {link}")
+                futures = [
+                    client.submit(
+                        run_sample, study, base_text, i, key=f"sample-{i}", pure=False
+                    )
+                    for i in todo
+                ]
+                for future in finished_futures(client, futures, stop):
+                    record(_result_row(future))
+    if counts["ok"] + counts["failed"] < len(todo):
+        counts["interrupted"] = True
     return counts
 
 
