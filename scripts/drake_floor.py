@@ -30,13 +30,10 @@ def numerics_free():
     from systems.control.navigation_controller import NavigationFunctionController
     from systems.plant.slip_plant import MecanumSlipPlant
 
-    def solve(plant, context, out):
-        context.get_continuous_state_vector().value()
-        plant._tau_port.Eval(context)
-
     zeros = np.zeros(4)
     saved = MecanumSlipPlant._solve, NavigationFunctionController._law
-    MecanumSlipPlant._solve = solve
+    # Its inputs (state, mode, torque) are still read (_solve_inputs).
+    MecanumSlipPlant._solve = lambda plant, x, index, tau, out: None
     NavigationFunctionController._law = lambda controller, setup, p, v: zeros
     try:
         yield

@@ -148,10 +148,9 @@ class MecanumSlipPlant(LeafSystem):
         self._torque_limit = self.params.torque_limit_Nm
         self._scratch = np.zeros(_SOLUTION_SIZE)
         # The last solution the cache computed, and what it was computed
-        # from (time, then the key of _inputs_key).
+        # from (_solve_inputs: the state's and the torque's bytes, the mode).
         self._solved = np.zeros(_SOLUTION_SIZE)
-        self._solved_time = math.nan
-        self._solved_key = None
+        self._solved_key = (b"", -1.0, b"")
 
         self._xc = self.DeclareContinuousState(NUM_STATES)
         self._xd = self.DeclareDiscreteState(
@@ -334,31 +333,26 @@ class MecanumSlipPlant(LeafSystem):
 
     # ------------------------------------------------------------ dynamics
     def _calc_solution(self, context, value):
+        x, index, tau = self._solve_inputs(context)
         solution = value.get_mutable_value()
-        self._solve(context, solution)
+        self._solve(x, index, tau, solution)
         self._solved[:] = solution
-        self._solved_time = context.get_time()
-        self._solved_key = self._inputs_key(context)
+        self._solved_key = (x.tobytes(), index, tau.tobytes())
 
-    def _inputs_key(self, context) -> tuple:
-        """What a solution depends on: the continuous state, the mode and
-        the applied torque (bytes, compared exactly)."""
+    def _solve_inputs(self, context):
+        """What a solution depends on: the continuous state (a read-only
+        view), the mode index and the applied torque (checked, clipped)."""
         return (
-            context.get_continuous_state_vector().value().tobytes(),
+            context.get_continuous_state_vector().value(),
             context.get_discrete_state_vector().GetAtIndex(_MODE_INDEX),
-            self._tau_port.Eval(context).tobytes(),
+            self._torques(context),
         )
 
-    def _solve(self, context, out):
-        """The solution (layout above) at `context`, into `out`."""
-        x = context.get_continuous_state_vector().value()
+    def _solve(self, x, index, tau, out):
+        """The solution (layout above) from its inputs, into `out`."""
         q_dot = x[VELOCITIES]
-        index = context.get_discrete_state_vector().GetAtIndex(_MODE_INDEX)
         self.model.response(
-            self.model.mode_by_index(int(index)),
-            q_dot,
-            self._torques(context),
-            out[_RESPONSE],
+            self.model.mode_by_index(int(index)), q_dot, tau, out[_RESPONSE]
         )
         _, _, theta, _, _, _, _, ux, uy, w = x[:10].tolist()
         c, s = math.cos(theta), math.sin(theta)
@@ -370,12 +364,12 @@ class MecanumSlipPlant(LeafSystem):
     def DoCalcTimeDerivatives(self, context, derivatives):
         if not self._solution.is_out_of_date(context):
             derivatives.SetFromVector(self._solution.Eval(context)[_XDOT])
-        elif (
-            context.get_time() == self._solved_time
-            and self._inputs_key(context) == self._solved_key
-        ):
+            return
+        x, index, tau = self._solve_inputs(context)
+        state, mode, torque = self._solved_key
+        if x.tobytes() == state and index == mode and tau.tobytes() == torque:
             # As a step starts, Drake notes a change of the time (and so of
-            # the applied torque, its primitives' outputs depend on time)
+            # the applied torque: its primitives' outputs depend on time)
             # that changes no value: the first stage is where the witnesses
             # solved at the end of the last step (one solve in four in a
             # closed loop).
@@ -384,7 +378,7 @@ class MecanumSlipPlant(LeafSystem):
             # The integrator's stages are contexts that nothing else reads
             # (the witnesses are evaluated at the step's ends): solving into
             # a scratch array skips the cache's round trip.
-            self._solve(context, self._scratch)
+            self._solve(x, index, tau, self._scratch)
             derivatives.SetFromVector(self._scratch[_XDOT])
 
     def _calc_power(self, context, out):
