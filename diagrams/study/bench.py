@@ -4,8 +4,8 @@ workers (a script, not a test):
     python -m diagrams.study.bench [--study quick] [--runs 60] [--workers 2]
 
 prints JSON with runs per second for each and their ratio (the cluster's
-start-up is included, so few runs understate the ratio). Run it on an otherwise idle
-machine: the ratio measures how well the workers use the
+start-up is included, so few runs understate the ratio). Run it on an
+otherwise idle machine: the ratio measures how well the workers use the
 cores, and other load on them lowers it.
 """
 
