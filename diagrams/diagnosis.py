@@ -567,20 +567,31 @@ def matrix_calls(
             )
             start = None
             if start_headings is not None:
-                heading = start_headings[k % len(start_headings)]
-                start = (config.start_pose[0], config.start_pose[1], heading)
+                start = _with_heading(config, start_headings[k % len(start_headings)])
             calls.append((run_diagnosis, (faulty, direction, cfg, start, strategy)))
     return calls
 
 
-def false_alarm_calls(config: DiagnosisConfig, runs: int, seed: int = 0) -> list:
+def false_alarm_calls(
+    config: DiagnosisConfig, runs: int, seed: int = 0, start_headings=None
+) -> list:
     """`runs` fault-free runs (:func:`false_alarm_run`, seeds seed + 1000 +
-    k, the first directions in turn) as (function, args) pairs."""
+    k, the first directions in turn) as (function, args) pairs;
+    `start_headings` (rad), if given, holds run k's start heading."""
     n = len(FIRST_DIRECTIONS)
-    return [
-        (false_alarm_run, (config, seed + 1000 + k, FIRST_DIRECTIONS[k % n]))
-        for k in range(runs)
-    ]
+    calls = []
+    for k in range(runs):
+        cfg = config
+        if start_headings is not None:
+            start = _with_heading(config, start_headings[k])
+            cfg = dataclasses.replace(config, start_pose=start)
+        calls.append((false_alarm_run, (cfg, seed + 1000 + k, FIRST_DIRECTIONS[k % n])))
+    return calls
+
+
+def _with_heading(config: DiagnosisConfig, heading: float) -> tuple:
+    """The config's start position with `heading` [rad]."""
+    return (config.start_pose[0], config.start_pose[1], heading)
 
 
 def run_matrix(

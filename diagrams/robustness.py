@@ -14,12 +14,7 @@ import os
 import sys
 
 from diagrams.analysis.diagnosis import summarize
-from diagrams.diagnosis import (
-    FIRST_DIRECTIONS,
-    DiagnosisConfig,
-    false_alarm_run,
-    matrix_calls,
-)
+from diagrams.diagnosis import DiagnosisConfig, false_alarm_calls, matrix_calls
 from diagrams.parallel import run_calls
 from diagrams.report import write_json
 from systems.model.files import write_text_atomically
@@ -86,24 +81,19 @@ def case_calls(name, false_alarm_runs=100, seed=0, strategies=("tables", "bank")
     {strategy: every fault set from every first direction, "fault_free":
     `false_alarm_runs` fault-free diagnoses}."""
     config = CASES[name](DiagnosisConfig()).validate()
-    headings = None
+    headings = fault_free_headings = None
     if name == _SPREAD:
         headings = [math.radians(-180 + 36 * k) for k in range(11)]
+        fault_free_headings = [
+            math.radians(-180 + 360 * k / max(false_alarm_runs - 1, 1))
+            for k in range(false_alarm_runs)
+        ]
     calls = {
         s: matrix_calls(s, config, seed, start_headings=headings) for s in strategies
     }
-    calls["fault_free"] = []
-    for k in range(false_alarm_runs):
-        cfg = config
-        if name == _SPREAD:
-            heading = math.radians(-180 + 360 * k / max(false_alarm_runs - 1, 1))
-            cfg = dataclasses.replace(config, start_pose=(0.0, 0.0, heading))
-        calls["fault_free"].append(
-            (
-                false_alarm_run,
-                (cfg, seed + 1000 + k, FIRST_DIRECTIONS[k % len(FIRST_DIRECTIONS)]),
-            )
-        )
+    calls["fault_free"] = false_alarm_calls(
+        config, false_alarm_runs, seed, start_headings=fault_free_headings
+    )
     return calls
 
 
