@@ -15,7 +15,7 @@ import sys
 
 from diagrams.analysis.diagnosis import summarize
 from diagrams.diagnosis import DiagnosisConfig, false_alarm_calls, matrix_calls
-from diagrams.parallel import run_calls
+from diagrams.parallel import add_cluster_arguments, cluster_options, run_calls
 from diagrams.report import write_json
 from systems.model.files import write_text_atomically
 from systems.model.parameters import YoubotParameters
@@ -104,15 +104,17 @@ def run_cases(
     strategies=("tables", "bank"),
     workers=1,
     progress=None,
+    **cluster,
 ):
     """{case: {strategy: summary}}: every run of every case in one batch on
-    `workers` (`diagrams.parallel.run_calls`; 1: in this process)."""
+    `workers` (`diagrams.parallel.run_calls`, with its `cluster` options
+    scheduler and security; 1: in this process)."""
     groups = {n: case_calls(n, false_alarm_runs, seed, strategies) for n in names}
     calls = [c for group in groups.values() for runs in group.values() for c in runs]
     if progress is not None:
         progress.total = len(calls)
         progress.refresh()
-    results = iter(run_calls(calls, workers=workers, progress=progress))
+    results = iter(run_calls(calls, workers=workers, progress=progress, **cluster))
     summaries = {}
     for name, group in groups.items():
         done = {key: [next(results) for _ in runs] for key, runs in group.items()}
@@ -187,16 +189,12 @@ def main(argv=None) -> int:
         default=0,
         help="noise seed, >= 0 (default 0)",
     )
-    parser.add_argument(
-        "--workers",
-        type=int,
-        metavar="N",
-        help="process workers of the embedded Dask LocalCluster, >= 1 (default: "
-        "one per core; 1 runs in this process)",
-    )
+    add_cluster_arguments(parser, one_in_process=True)
     args = parser.parse_args(argv)
-    if args.workers is not None and args.workers < 1:
-        parser.error(f"--workers must be >= 1; got {args.workers}")
+    try:
+        cluster = cluster_options(args)
+    except ValueError as e:
+        parser.error(str(e))
     folder = os.path.dirname(os.path.abspath(args.out))
     if not os.path.isdir(folder):
         parser.error(f"--out {args.out}: no such folder {folder!r}")
@@ -207,8 +205,8 @@ def main(argv=None) -> int:
             args.cases,
             args.false_alarm_runs,
             args.seed,
-            workers=args.workers,
             progress=bar,
+            **cluster,
         )
     write_json(args.out.rsplit(".", 1)[0] + ".json", results)
     write_text_atomically(args.out, markdown(results))
