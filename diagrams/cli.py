@@ -74,12 +74,14 @@ def _cmd_simulate(args) -> int:
         scenario.camera.enabled = True
     if args.diagnosis is not None:
         scenario.diagnosis = args.diagnosis
+    if args.meshcat_host is not None and not args.meshcat:
+        raise ValueError("--meshcat-host goes with --meshcat")
     if args.meshcat:
         config = scenario.simulation.simulator_config
         if config.target_realtime_rate == 0:  # as fast as possible: too fast to see
             config.target_realtime_rate = 1.0
     scenario.validate()
-    meshcat = _live_meshcat() if args.meshcat else None
+    meshcat = _live_meshcat(args.meshcat_host) if args.meshcat else None
     with stop_on_sigint(quiet=args.quiet) as stop:
         run = simulate_scenario(
             scenario, progress=not args.quiet, stop=stop, meshcat=meshcat
@@ -241,11 +243,21 @@ def _simulated_anything(logs, args) -> bool:
     return False
 
 
-def _live_meshcat():
-    """A Meshcat server for `simulate --meshcat`; its URL goes to stderr."""
-    from diagrams.viz.replay import quiet_meshcat
+def _live_meshcat(host: str | None):
+    """A Meshcat server for `simulate --meshcat` on `host` (loopback unless
+    `--meshcat-host` opens it wider, with a warning); its URL goes to
+    stderr."""
+    from diagrams.viz.replay import LOOPBACK_HOST, quiet_meshcat
 
-    meshcat = quiet_meshcat()
+    host = LOOPBACK_HOST if host is None else host
+    if host != LOOPBACK_HOST:
+        print(
+            f"warning: the live view listens on {host}: whoever reaches this "
+            "machine there can see and drive the viewer",
+            file=sys.stderr,
+            flush=True,
+        )
+    meshcat = quiet_meshcat(host)
     print(
         f"live view: {meshcat.web_url()} (while the simulation runs)",
         file=sys.stderr,
@@ -477,6 +489,13 @@ def build_parser() -> argparse.ArgumentParser:
         "real time unless the scenario sets simulator_config."
         "target_realtime_rate (the URL is printed on stderr); the view "
         "closes with the command",
+    )
+    simulate.add_argument(
+        "--meshcat-host",
+        metavar="HOST",
+        help="the address the live view listens on (default 127.0.0.1, this "
+        "machine only; '*' or 0.0.0.0 is every interface: anyone who "
+        "reaches the machine sees and drives the viewer)",
     )
     simulate.set_defaults(func=_cmd_simulate)
 

@@ -9,6 +9,7 @@ from pydrake.geometry import (
     Cylinder,
     Meshcat,
     MeshcatAnimation,
+    MeshcatParams,
     Rgba,
     Sphere,
     SurfaceTriangle,
@@ -137,15 +138,23 @@ def camera_overlay(camera_config):
     return draw
 
 
-def quiet_meshcat(*args, **kwargs) -> Meshcat:
-    """A `Meshcat` (arguments as Meshcat's) without drake's "Meshcat
-    listening for connections" log line: the static replay serves no one,
-    and a live view prints its URL itself."""
+LOOPBACK_HOST = "127.0.0.1"
+
+
+def quiet_meshcat(host: str = LOOPBACK_HOST, port: int | None = None) -> Meshcat:
+    """A `Meshcat` server listening on `host` (loopback unless a caller asks
+    for more: Drake's default listens on every interface) and `port` (None:
+    the first free one from 7000), without drake's "Meshcat listening for
+    connections" log line: the static replay serves no one, and a live view
+    prints its URL itself."""
+    params = MeshcatParams()
+    params.host = host
+    params.port = port
     logger = logging.getLogger("drake")
     level = logger.level
     logger.setLevel(logging.WARNING)
     try:
-        return Meshcat(*args, **kwargs)
+        return Meshcat(params)
     finally:
         logger.setLevel(level)
 
