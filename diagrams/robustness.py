@@ -1,5 +1,6 @@
 """The diagnosis away from its tuning point: the fault matrix and fault-free
-runs of both strategies for each case of issue 11, as a Markdown table.
+runs of both strategies for each robustness case (other speeds, noise levels,
+plant parameters, fault kinds and start states), as a Markdown table.
 
     python -m diagrams.robustness --out out/robustness.md [--cases ...]
 

@@ -1,4 +1,4 @@
-"""The marker-pose camera (issue 5): scene, ceiling camera, marker pose and
+"""The marker-pose camera of the thesis's experimental loop: scene, ceiling camera, marker pose and
 velocity estimation. See vision/README.md for conventions and measured
 accuracy."""
 
