@@ -34,6 +34,7 @@ from systems.diagnosis.oracle import FaultOracle
 from systems.model.mecanum_model import MecanumModel
 from systems.model.parameters import YoubotParameters
 from systems.plant.actuators import (
+    ProgressTrigger,
     WheelActuators,
     WheelFaultInjector,
     add_wheel_actuation,
@@ -76,13 +77,30 @@ def add_actuation(
     plant: MecanumSlipPlant,
     faults: FaultConfig,
     time_constant_s: float,
+    motion=None,
 ) -> Actuation:
     """The actuator faults of `faults` (their kinds: loss, partial, locked)
     and the wheel actuators (current loop of time constant
     `time_constant_s`, then the motor curve of the plant's parameters),
-    driving `plant`."""
+    driving `plant`. Faults timed by `faults.progress` need `motion`: (start,
+    goal, check period [s]), the run's start and goal poses and the
+    controller's sample period."""
+    progress = None
+    if faults.progress is not None:
+        if motion is None:
+            raise ValueError(
+                "faults.progress: this diagram has no start and goal to "
+                "measure progress by; give faults.time_s"
+            )
+        start, goal, period_s = motion
+        progress = ProgressTrigger(faults.progress, tuple(start), tuple(goal), period_s)
     injector, actuators = add_wheel_actuation(
-        builder, plant, faults.wheel_faults(), faults.time_s, time_constant_s
+        builder,
+        plant,
+        faults.wheel_faults(),
+        faults.fixed_time_s(),
+        time_constant_s,
+        progress,
     )
     return Actuation(injector, actuators)
 
@@ -193,13 +211,25 @@ def add_pose_measurement(
     )
 
 
-def add_fault_oracle(builder: DiagramBuilder, faults: FaultConfig) -> FaultOracle:
+def add_fault_oracle(
+    builder: DiagramBuilder, faults: FaultConfig, actuation: Actuation
+) -> FaultOracle:
     """The injected faults (the faulty set, each wheel's effectiveness and
-    lock), reported after `faults.oracle_delay_s`."""
-    return builder.AddNamedSystem(
+    lock), reported `faults.oracle_delay_s` after they strike: after the
+    fixed time, or, for faults timed by the motion, after the strike time
+    that `actuation`'s injector outputs."""
+    oracle = builder.AddNamedSystem(
         "fault_oracle",
-        FaultOracle(faults.wheel_faults(), faults.time_s, faults.oracle_delay_s),
+        FaultOracle(
+            faults.wheel_faults(), faults.fixed_time_s(), faults.oracle_delay_s
+        ),
     )
+    if faults.fixed_time_s() is None:
+        builder.Connect(
+            actuation.injector.GetOutputPort("fault_time"),
+            oracle.GetInputPort("fault_time"),
+        )
+    return oracle
 
 
 def add_hypothesis_bank(

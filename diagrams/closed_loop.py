@@ -13,11 +13,13 @@ delay, with each wheel's effectiveness and lock) or the hypothesis bank
 """
 
 import dataclasses
+import math
 import time
 
-from pydrake.systems.framework import Context, Diagram, DiagramBuilder
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder, EventStatus
 
 from diagrams.analysis.logs import LoggedRun, Logs
+from diagrams.analysis.scenario import at_rest, within_goal_tolerance
 from diagrams.builders import (
     Actuation,
     add_actuation,
@@ -34,7 +36,7 @@ from diagrams.builders import (
     read_logs,
 )
 from diagrams.scenario import ScenarioConfig
-from diagrams.simulation import advance_with_progress, make_simulator
+from diagrams.simulation import add_monitor, advance_with_progress, make_simulator
 from systems.control.navigation_controller import NavigationFunctionController
 from systems.diagnosis.hypothesis_bank import HypothesisBank
 from systems.diagnosis.oracle import FaultOracle
@@ -93,7 +95,11 @@ def make_closed_loop(scenario: ScenarioConfig) -> ClosedLoop:
     model = MecanumModel(scenario.robot)
     controller = add_navigation_controller(builder, scenario, model)
     actuation = add_actuation(
-        builder, plant, scenario.faults, scenario.actuator_time_constant_s
+        builder,
+        plant,
+        scenario.faults,
+        scenario.actuator_time_constant_s,
+        motion=(scenario.start, scenario.goal, scenario.controller_config().period_s),
     )
     builder.Connect(
         controller.GetOutputPort("torque_command"), actuation.torque_command
@@ -139,7 +145,7 @@ def make_closed_loop(scenario: ScenarioConfig) -> ClosedLoop:
     else:
         # The oracle knows how much torque each wheel delivers and which
         # rotors are stuck.
-        source = add_fault_oracle(builder, scenario.faults)
+        source = add_fault_oracle(builder, scenario.faults, actuation)
         beliefs = {
             name: name
             for name in ("fault_state", "wheel_effectiveness", "wheel_locked")
@@ -214,6 +220,10 @@ def simulate_scenario(
     simulator = make_simulator(builder.Build(), scenario.simulation)
     context = simulator.get_mutable_context()
     loop.set_start(context, scenario.start)
+    rest = None
+    if scenario.stops_at_rest():
+        rest = AtRestMonitor(scenario, loop.plant, simulator.get_system())
+        add_monitor(simulator, rest)
     start = time.perf_counter()
     completed = advance_with_progress(
         simulator, scenario.duration_s, scenario.name, show=progress, stop=stop
@@ -221,17 +231,65 @@ def simulate_scenario(
     wall = time.perf_counter() - start
     if not completed:
         log_final_sample(simulator, loggers)
+    if completed:
+        ended = "duration"
+    else:
+        ended = "at_rest" if rest is not None and rest.reached else "interrupted"
+    injector = loop.actuation.injector
     records = {
         "mode_switches": loop.plant.num_mode_switches(
             loop.plant.GetMyContextFromRoot(context)
         ),
         "wall_time_s": wall,
-        "interrupted": not completed,
+        "interrupted": ended == "interrupted",
+        "ended": ended,
+        "fault_strike": injector.strike(injector.GetMyContextFromRoot(context)),
         "integrator_steps": simulator.get_integrator().get_num_steps_taken(),
     }
     if loop.camera is not None:
         records["camera_frame_times_s"] = loop.camera.estimator.frame_times_s()
     return ScenarioRun(scenario, read_logs(loggers, context, **records), loop)
+
+
+class AtRestMonitor:
+    """A Simulator monitor that ends the run once the robot has been within
+    the scenario's goal tolerances and at rest
+    (`diagrams.analysis.scenario.within_goal_tolerance`, `at_rest`) for
+    `scenario.stop_at_rest_s`, read from the plant's state after every
+    step. ``reached`` tells whether it ended the run. (A monitor, not a
+    system: it keeps the time the rest began, and is made anew per
+    simulation.)"""
+
+    def __init__(self, scenario: ScenarioConfig, plant: MecanumSlipPlant, system):
+        self._scenario = scenario
+        self._plant = plant
+        self._system = system
+        self._hold = scenario.stop_at_rest_s
+        self._pose = MecanumSlipPlant.state_indices["pose"]
+        self._velocity = MecanumSlipPlant.state_indices["body_velocity"]
+        self._since = math.inf
+        self.reached = False
+
+    def __call__(self, root_context):
+        t = root_context.get_time()
+        state = (
+            self._plant.GetMyContextFromRoot(root_context)
+            .get_continuous_state_vector()
+            .CopyToVector()
+        )
+        if not (
+            at_rest(state[self._velocity])
+            and within_goal_tolerance(self._scenario, state[self._pose])
+        ):
+            self._since = math.inf
+            return None
+        self._since = min(self._since, t)
+        if t - self._since < self._hold:
+            return None
+        self.reached = True
+        return EventStatus.ReachedTermination(
+            self._system, f"at rest at the goal for {self._hold:g} s"
+        )
 
 
 def _add_live_view(builder, meshcat, scenario: ScenarioConfig, outputs):

@@ -84,10 +84,24 @@ class FaultConfig:
     #: "loss" (the thesis's fault). E.g. [{wheel: 1, kind: partial,
     #: effectiveness: 0.5}].
     kinds: list[WheelFaultConfig] = dataclasses.field(default_factory=list)
-    #: When the faults appear [s].
-    time_s: float = 0.0
+    #: When the faults appear [s] (unset, and no progress: 0).
+    time_s: float | None = None
+    #: Or the faults appear by the motion: once the robot has covered this
+    #: share, in (0, 1), of its start-to-goal distance, i.e. when
+    #: 1 - |p - goal| / |start - goal| (p its position) first reaches it,
+    #: checked at every controller sample (so at most one controller period
+    #: late). Unset: time_s. Give at most one of time_s and progress.
+    progress: float | None = None
     #: The oracle reports the fault to the controller this much later [s].
     oracle_delay_s: float = 0.0
+
+    def fixed_time_s(self) -> float | None:
+        """When the faults appear when that is known before the run:
+        `time_s`, 0 when neither it nor `progress` is set, None for faults
+        timed by `progress` (their time is found in the run)."""
+        if self.progress is not None:
+            return None
+        return 0.0 if self.time_s is None else self.time_s
 
     def wheel_faults(self) -> tuple[WheelFault, ...]:
         """The faults as systems.model.faults.WheelFault, in `wheels` order."""
@@ -172,8 +186,9 @@ class ScenarioConfig:
     #: The simulated robot when it differs from that model (model error: a
     #: payload, a worn floor, stiffer axles); unset: `robot`.
     plant_robot: YoubotParameters | None = None
-    #: The injected actuator faults: from time_s on, each faulty wheel gets
-    #: no torque (loss), a share of it (partial) or is locked (kinds).
+    #: The injected actuator faults: from time_s on (or once the robot has
+    #: covered the share `progress` of its way), each faulty wheel gets no
+    #: torque (loss), a share of it (partial) or is locked (kinds).
     faults: FaultConfig = dataclasses.field(default_factory=FaultConfig)
     #: The gain schedule; unset: `ControllerConfig()` with ground-truth
     #: feedback, `camera_gain_preset()` (lower velocity gain K) when
@@ -191,6 +206,16 @@ class ScenarioConfig:
     simulation: SimulationConfig = dataclasses.field(default_factory=SimulationConfig)
     #: Log period of the recorded signals [s].
     log_period_s: float = 0.01
+    #: End the run once the robot is at its goal (within
+    #: position_tolerance_m, and heading_tolerance_rad when the heading is
+    #: controlled) and at rest (body speed |(u_x, u_y)| < 0.01 m/s and
+    #: |omega| < 0.05 rad/s) and has stayed so this long [s]; 0 or unset:
+    #: run the whole duration_s.
+    stop_at_rest_s: float | None = None
+
+    def stops_at_rest(self) -> bool:
+        """Whether the run ends at rest (stop_at_rest_s set and > 0)."""
+        return bool(self.stop_at_rest_s)
 
     def validate(self) -> "ScenarioConfig":
         def positive(field, value):
@@ -217,9 +242,30 @@ class ScenarioConfig:
                 f"{self.name}: faults.wheels must be at most two "
                 f"distinct wheel numbers in 1..4; got {wheels}"
             )
-        if not (math.isfinite(self.faults.time_s) and self.faults.time_s >= 0):
+        time_s, progress = self.faults.time_s, self.faults.progress
+        if time_s is not None and progress is not None:
             raise ValueError(
-                f"{self.name}: faults.time_s must be >= 0; got {self.faults.time_s}"
+                f"{self.name}: faults: give one of time_s (>= 0 s) and progress "
+                f"(in (0, 1)), not both; got time_s={time_s}, progress={progress}"
+            )
+        if time_s is not None and not (math.isfinite(time_s) and time_s >= 0):
+            raise ValueError(f"{self.name}: faults.time_s must be >= 0; got {time_s}")
+        if progress is not None and not (
+            math.isfinite(progress) and 0.0 < progress < 1.0
+        ):
+            raise ValueError(
+                f"{self.name}: faults.progress must be in (0, 1); got {progress}"
+            )
+        if progress is not None and self.start[:2] == self.goal[:2]:
+            raise ValueError(
+                f"{self.name}: faults.progress needs a goal apart from the start"
+            )
+        if self.stop_at_rest_s is not None and not (
+            math.isfinite(self.stop_at_rest_s) and self.stop_at_rest_s >= 0
+        ):
+            raise ValueError(
+                f"{self.name}: stop_at_rest_s must be >= 0 s (0 or unset: "
+                f"off); got {self.stop_at_rest_s}"
             )
         for k in self.faults.kinds:
             if k.wheel not in wheels:

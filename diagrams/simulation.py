@@ -217,6 +217,34 @@ class WitnessLookahead:
         return None
 
 
+def compose_monitors(*monitors):
+    """One Simulator monitor calling each of `monitors` (None entries are
+    skipped) in order after every step; the first that ends the simulation
+    (a status from ReachedTermination or Failed) ends it, and the later
+    ones are not called for that step."""
+    monitors = [m for m in monitors if m is not None]
+    if len(monitors) == 1:
+        return monitors[0]
+
+    def monitor(context):
+        for m in monitors:
+            status = m(context)
+            if status is not None and status.severity() in _ENDING:
+                return status
+        return None
+
+    return monitor
+
+
+_ENDING = (EventStatus.Severity.kReachedTermination, EventStatus.Severity.kFailed)
+
+
+def add_monitor(simulator: Simulator, monitor):
+    """Installs `monitor` after the simulator's present one (the witness
+    lookahead of `make_simulator`, if any): both run after every step."""
+    simulator.set_monitor(compose_monitors(simulator.get_monitor(), monitor))
+
+
 def _leaf_systems(system):
     """The leaf systems of `system` (a diagram's, recursively)."""
     if not hasattr(system, "GetSystems"):
@@ -243,14 +271,12 @@ def advance_with_progress(
     if stop is not None:
         system = simulator.get_system()
 
-        def monitor(context):
-            if previous_monitor is not None:
-                previous_monitor(context)
+        def stop_requested(context):
             if stop():
                 return EventStatus.ReachedTermination(system, "stop requested")
             return None
 
-        simulator.set_monitor(monitor)
+        simulator.set_monitor(compose_monitors(previous_monitor, stop_requested))
     try:
         if not show:
             return _advance(simulator, duration)

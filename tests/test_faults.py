@@ -72,7 +72,7 @@ def test_injector_applies_each_fault_kind_from_the_fault_time():
     builder = DiagramBuilder()
     injector = builder.AddSystem(WheelFaultInjector(faults, fault_time_s=5.0))
     source = builder.AddSystem(ConstantVectorSource([1.0, 2.0, 3.0, 4.0]))
-    builder.Connect(source.get_output_port(), injector.get_input_port())
+    builder.Connect(source.get_output_port(), injector.GetInputPort("torque_command"))
     sim = Simulator(builder.Build())
     context = injector.GetMyContextFromRoot(sim.get_context())
     out = injector.GetOutputPort("torque_command")
@@ -90,7 +90,7 @@ def test_injector_applies_each_fault_kind_from_the_fault_time():
 def test_plain_wheel_numbers_are_loss_faults():
     injector = WheelFaultInjector([1, 3], fault_time_s=0.0)
     context = injector.CreateDefaultContext()
-    injector.get_input_port().FixValue(context, [1.0, 2.0, 3.0, 4.0])
+    injector.GetInputPort("torque_command").FixValue(context, [1.0, 2.0, 3.0, 4.0])
     out = injector.GetOutputPort("torque_command").Eval(context)
     np.testing.assert_array_equal(out, [0, 2, 0, 4])
     assert not injector.has_locks
@@ -101,7 +101,7 @@ def test_a_partial_fault_delivers_its_fraction_of_the_torque():
     injector = WheelFaultInjector(faults, fault_time_s=1.0)
     simulator = Simulator(injector)
     context = simulator.get_mutable_context()
-    injector.get_input_port().FixValue(context, [1.0, -2.0, 3.0, -4.0])
+    injector.GetInputPort("torque_command").FixValue(context, [1.0, -2.0, 3.0, -4.0])
     out = injector.GetOutputPort("torque_command")
     np.testing.assert_array_equal(out.Eval(context), [1.0, -2.0, 3.0, -4.0])
     simulator.AdvanceTo(0.999)

@@ -43,7 +43,7 @@ def run(kind, torques, v0, duration, lock_time=0.0, log_period=1e-3):
     plant = builder.AddSystem(MecanumSlipPlant(P0))
     injector = builder.AddSystem(WheelFaultInjector([WheelFault(1, kind)], lock_time))
     source = builder.AddSystem(ConstantVectorSource(torques))
-    builder.Connect(source.get_output_port(), injector.get_input_port())
+    builder.Connect(source.get_output_port(), injector.GetInputPort("torque_command"))
     builder.Connect(
         injector.GetOutputPort("torque_command"), plant.GetInputPort("applied_torque")
     )

@@ -1,5 +1,7 @@
 """The summary of a closed-loop run, from its scenario and its logs."""
 
+import math
+
 import numpy as np
 
 from diagrams.analysis.contact import (
@@ -11,41 +13,130 @@ from diagrams.analysis.contact import (
 from diagrams.analysis.logs import Logs
 from diagrams.scenario import ScenarioConfig
 from systems.model.angles import wrap_angle
+from systems.model.faults import goal_progress
 from systems.model.motor import MotorCurve
 from vision.estimator import frame_time_summary
 
 #: "At rest": |(u_x, u_y)| below this [m/s] and |omega| below
-#: REST_YAW_RATE_RADPS [rad/s].
+#: REST_YAW_RATE_RADPS [rad/s] (`at_rest`; scenario.stop_at_rest_s ends a
+#: run on it).
 REST_SPEED_MPS = 0.01
 REST_YAW_RATE_RADPS = 0.05
+
+#: The summary keys of the run's end and of the faults' strike, with their
+#: types (a study's rows hold them, the nested ones with dotted names):
+#: "float?" may be null.
+RUN_END_AND_STRIKE_KEYS = {
+    "ended": (
+        "str",
+        'why the run ended: "duration" (its duration_s), "at_rest" (at the '
+        'goal and at rest for stop_at_rest_s) or "interrupted" (Ctrl-C)',
+    ),
+    "stop_at_rest_s": ("float?", "the scenario's stop_at_rest_s [s]"),
+    "faults.time_s": ("float?", "the scenario's faults.time_s [s]"),
+    "faults.progress": ("float?", "the scenario's faults.progress"),
+    "faults.strike_time_s": (
+        "float?",
+        "when the faults struck [s]; null without faults, or when they did "
+        "not strike within the run",
+    ),
+    "faults.strike_x_m": ("float?", "x of the robot when they struck [m]"),
+    "faults.strike_y_m": ("float?", "y of the robot when they struck [m]"),
+    "faults.strike_progress": (
+        "float?",
+        "the share of its start-to-goal distance the robot had covered "
+        "when they struck: 1 - |p - goal| / |start - goal|",
+    ),
+}
+
+
+def at_rest(body_velocity):
+    """Whether a body velocity (u_x, u_y, omega) (3,), or each of (n, 3),
+    is at rest (`REST_SPEED_MPS`, `REST_YAW_RATE_RADPS`)."""
+    v = np.asarray(body_velocity)
+    return (np.hypot(v[..., 0], v[..., 1]) < REST_SPEED_MPS) & (
+        np.abs(v[..., 2]) < REST_YAW_RATE_RADPS
+    )
+
+
+def within_goal_tolerance(scenario: ScenarioConfig, pose):
+    """Whether a pose (3,), or each of (n, 3), is within the scenario's goal
+    tolerances (position, and heading when controlled)."""
+    position, heading = _pose_errors(scenario, np.asarray(pose))
+    inside = position <= scenario.position_tolerance_m
+    if scenario.control_heading:
+        inside &= heading <= scenario.heading_tolerance_rad
+    return inside
+
+
+def _pose_errors(scenario: ScenarioConfig, pose):
+    goal = scenario.goal
+    position = np.hypot(pose[..., 0] - goal[0], pose[..., 1] - goal[1])
+    heading = np.abs(wrap_angle(pose[..., 2] - goal[2]))
+    return position, heading
 
 
 def goal_errors(scenario: ScenarioConfig, logs: Logs):
     """Position error [m] and wrapped heading error [rad] per sample."""
-    goal = np.asarray(scenario.goal)
-    pose = logs["pose"]
-    position = np.hypot(pose[:, 0] - goal[0], pose[:, 1] - goal[1])
-    heading = np.abs([wrap_angle(th - goal[2]) for th in pose[:, 2]])
-    return position, heading
+    return _pose_errors(scenario, logs["pose"])
+
+
+def fault_strike(scenario: ScenarioConfig, logs: Logs) -> dict | None:
+    """When and where the faults struck: {"time_s", "x_m", "y_m",
+    "progress"} (progress: `systems.model.faults.goal_progress`), from the
+    fault injector's record; None without faults, or when they did not
+    strike within the run. (Logs written before the record: the fixed
+    fault time and the logged pose there.)"""
+    if not scenario.faults.wheels:
+        return None
+    strike = logs.records.get("fault_strike")
+    if strike is None:
+        t = scenario.faults.fixed_time_s()
+        if t is None or t > logs.time[-1]:
+            return None
+        x, y = logs["pose"][np.searchsorted(logs.time, t), :2]
+    else:
+        t, x, y = (float(v) for v in strike)
+        if not math.isfinite(t):
+            return None
+    progress = (
+        goal_progress(scenario.start, scenario.goal, x, y)
+        if scenario.start[:2] != scenario.goal[:2]
+        else math.nan
+    )
+    return {
+        "time_s": float(t),
+        "x_m": float(x),
+        "y_m": float(y),
+        "progress": float(progress),
+    }
+
+
+def fault_time(scenario: ScenarioConfig, logs: Logs) -> float | None:
+    """When the faults struck [s] (`fault_strike`); None if they did not."""
+    strike = fault_strike(scenario, logs)
+    return None if strike is None else strike["time_s"]
 
 
 def fault_position(scenario: ScenarioConfig, logs: Logs):
     """(x, y) [m] where the robot was when its wheels failed; None without
-    a fault, or when the fault comes after the end of the log."""
-    if not scenario.faults.wheels or scenario.faults.time_s > logs.time[-1]:
-        return None
-    return logs["pose"][np.searchsorted(logs.time, scenario.faults.time_s), :2]
+    a fault, or when it did not strike within the run."""
+    strike = fault_strike(scenario, logs)
+    return None if strike is None else np.array([strike["x_m"], strike["y_m"]])
+
+
+def run_end(logs: Logs) -> str:
+    """Why the run ended (the "ended" of `RUN_END_AND_STRIKE_KEYS`)."""
+    if "ended" in logs.records:
+        return str(logs.records["ended"])
+    return "interrupted" if logs.records.get("interrupted") else "duration"
 
 
 def time_to_goal(scenario: ScenarioConfig, logs: Logs) -> float | None:
     """When the robot entered the goal tolerances for good (position, and
     heading when controlled) [s]; None if it is not inside them at the end
     of the log."""
-    position, heading = goal_errors(scenario, logs)
-    inside = position <= scenario.position_tolerance_m
-    if scenario.control_heading:
-        inside &= heading <= scenario.heading_tolerance_rad
-    return _first_time_staying(logs.time, inside)
+    return _first_time_staying(logs.time, within_goal_tolerance(scenario, logs["pose"]))
 
 
 def _first_time_staying(time, condition) -> float | None:
@@ -83,11 +174,7 @@ def rest_summary(scenario: ScenarioConfig, logs: Logs) -> dict:
     time between the two (None where it does not happen by the end)."""
     position, _ = goal_errors(scenario, logs)
     reached = _first_time_staying(logs.time, position <= scenario.position_tolerance_m)
-    v = logs["body_velocity"]
-    still = (np.hypot(v[:, 0], v[:, 1]) < REST_SPEED_MPS) & (
-        np.abs(v[:, 2]) < REST_YAW_RATE_RADPS
-    )
-    rest = _first_time_staying(logs.time, still)
+    rest = _first_time_staying(logs.time, at_rest(logs["body_velocity"]))
     settle = None
     if reached is not None and rest is not None:
         settle = max(0.0, rest - reached)
@@ -116,6 +203,8 @@ def summarize_scenario(scenario: ScenarioConfig, logs: Logs) -> dict:
         "scenario": sc.name,
         "description": sc.description,
         "sim_time_s": sim_time,
+        "ended": run_end(logs),
+        "stop_at_rest_s": sc.stop_at_rest_s,
         "wall_time_s": wall_time,
         "realtime_factor": sim_time / wall_time,
         "reached_goal": goal_time is not None,
@@ -141,12 +230,19 @@ def summarize_scenario(scenario: ScenarioConfig, logs: Logs) -> dict:
                 for f in sc.faults.wheel_faults()
             ],
             "time_s": sc.faults.time_s,
+            "progress": sc.faults.progress,
             "oracle_delay_s": sc.faults.oracle_delay_s,
+            **_strike_keys(fault_strike(sc, logs)),
         },
         "allocation": sc.controller_config().allocation,
         "diagnosis": diagnosis_summary(sc, logs),
         **(camera_summary(logs) if "camera_pose" in logs else {}),
     }
+
+
+def _strike_keys(strike: dict | None) -> dict:
+    keys = ("time_s", "x_m", "y_m", "progress")
+    return {f"strike_{k}": None if strike is None else strike[k] for k in keys}
 
 
 def diagnosis_summary(scenario: ScenarioConfig, logs: Logs) -> dict:

@@ -7,6 +7,7 @@ wheels is indexed 0..3 in that order.
 
 import dataclasses
 import itertools
+import math
 
 import numpy as np
 
@@ -107,3 +108,12 @@ def unusable_mask(faults) -> np.ndarray:
     return fault_mask(
         [f.wheel for f in as_wheel_faults(faults) if f.kind in (LOSS, LOCKED)]
     )
+
+
+def goal_progress(start, goal, x: float, y: float) -> float:
+    """The share of its start-to-goal distance the robot at (x, y) has
+    covered: 1 - |p - goal| / |start - goal| (start and goal: (x, y, ...)
+    [m]). 0 at the start, 1 at the goal, negative farther from the goal than
+    the start was; a detour round an obstacle can lower it again."""
+    distance = math.hypot(goal[0] - start[0], goal[1] - start[1])
+    return 1.0 - math.hypot(goal[0] - x, goal[1] - y) / distance
