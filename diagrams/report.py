@@ -27,7 +27,7 @@ from diagrams.analysis.diagnosis import (
 )
 from diagrams.analysis.logs import Logs
 from diagrams.analysis.plant import summarize_plant_run
-from diagrams.analysis.scenario import summarize_scenario
+from diagrams.analysis.scenario import fault_strike_time, summarize_scenario
 from diagrams.scenario import ScenarioConfig, load_scenario
 from diagrams.viz.figures import (
     plant_figures,
@@ -132,7 +132,7 @@ def report_scenario(out_dir) -> dict:
         goal=scenario.goal,
         extra=None if camera is None else camera_overlay(camera),
         faulty_wheels=scenario.faults.wheels,
-        fault_time=scenario.faults.time_s,
+        fault_time=fault_strike_time(scenario, logs),
         fault_state=logs["fault_state"],
     )
     return summary

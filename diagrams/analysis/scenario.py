@@ -112,7 +112,7 @@ def fault_strike(scenario: ScenarioConfig, logs: Logs) -> dict | None:
     }
 
 
-def fault_time(scenario: ScenarioConfig, logs: Logs) -> float | None:
+def fault_strike_time(scenario: ScenarioConfig, logs: Logs) -> float | None:
     """When the faults struck [s] (`fault_strike`); None if they did not."""
     strike = fault_strike(scenario, logs)
     return None if strike is None else strike["time_s"]

@@ -5,6 +5,8 @@ Figures are `matplotlib.figure.Figure` objects (no pyplot state); the
 report decides the file (`save_figure`).
 """
 
+import math
+
 import numpy as np
 from matplotlib.figure import Figure
 
@@ -14,6 +16,7 @@ from diagrams.analysis.scenario import (
     camera_estimate_errors,
     diagnosis_summary,
     fault_position,
+    fault_strike_time,
     time_to_goal,
 )
 from diagrams.scenario import ScenarioConfig
@@ -156,13 +159,21 @@ def wheel_modes_figure(
 _BANK = BankConfig()
 
 
-def true_fault_state(scenario: ScenarioConfig, time) -> np.ndarray:
-    """(n, 4): 1 where a wheel has failed (the injected faults)."""
-    failed = np.asarray(time)[:, None] >= scenario.faults.time_s
+def true_fault_state(scenario: ScenarioConfig, time, logs: Logs | None = None):
+    """(n, 4): 1 where a wheel has failed: the injected faults from when
+    they struck in the run of `logs` (`fault_strike_time`), or without logs from
+    the scenario's fixed fault time (none for faults timed by the
+    motion)."""
+    struck = (
+        scenario.faults.fixed_time_s()
+        if logs is None
+        else fault_strike_time(scenario, logs)
+    )
+    failed = np.asarray(time)[:, None] >= (math.inf if struck is None else struck)
     return failed * fault_mask(scenario.faults.wheels)[None, :]
 
 
-def _diagnosis_verdict(scenario: ScenarioConfig, summary: dict) -> str:
+def _diagnosis_verdict(scenario: ScenarioConfig, summary: dict, struck_s) -> str:
     truth = set(scenario.faults.wheels)
     isolated = set(summary["isolated_wheels"])
     wheels = "wheel" if len(truth) == 1 else "wheels"
@@ -170,12 +181,14 @@ def _diagnosis_verdict(scenario: ScenarioConfig, summary: dict) -> str:
         f.kind if f.kind != PARTIAL else f"partial e = {f.effectiveness:g}"
         for f in scenario.faults.wheel_faults()
     )
-    injected = (
-        f"{wheels} {fault_set_name(truth)} failed ({kinds}) at "
-        f"{scenario.faults.time_s:g} s"
-        if truth
-        else "no fault injected"
-    )
+    if not truth:
+        injected = "no fault injected"
+    elif struck_s is None:
+        injected = f"{wheels} {fault_set_name(truth)} ({kinds}) did not fail in the run"
+    else:
+        injected = (
+            f"{wheels} {fault_set_name(truth)} failed ({kinds}) at {struck_s:g} s"
+        )
     if not isolated:
         return f"nothing isolated; {injected}"
     verdict = "correct" if isolated == truth else "WRONG"
@@ -219,15 +232,15 @@ def diagnosis_figure(scenario: ScenarioConfig, logs: Logs) -> Figure:
         squeeze=False,
         gridspec_kw={"height_ratios": [ratios[p] for p in panels]},
     )[:, 0]
-    fault_time = sc.faults.time_s if sc.faults.wheels else None
+    struck = fault_strike_time(sc, logs)
     isolation = summary["isolation_time_s"]
     plots.plot_diagnosis(
         axes[0],
         t,
-        true_fault_state(sc, t),
+        true_fault_state(sc, t, logs),
         believed.astype(float),
         inconclusive=inconclusive,
-        fault_time=fault_time,
+        fault_time=struck,
         isolation_time=isolation,
         goal_time=time_to_goal(sc, logs),
     )
@@ -250,14 +263,14 @@ def diagnosis_figure(scenario: ScenarioConfig, logs: Logs) -> Figure:
                 _BANK.decision_margin,
                 _BANK.ambiguity_margin,
                 true_name=fault_set_name(sc.faults.wheels),
-                fault_time=fault_time,
+                fault_time=struck,
                 isolation_time=isolation,
                 goal_time=time_to_goal(sc, logs),
             )
             ax.legend(fontsize=7, ncol=4, loc="lower right")
         else:
             ax.step(t, logs["motion_request"][:, 0], where="post", color="k", lw=1)
-            plots.mark_events(ax, fault_time, time_to_goal(sc, logs), isolation)
+            plots.mark_events(ax, struck, time_to_goal(sc, logs), isolation)
             ax.set_ylabel("motion\nrequest", fontsize=8)
             ax.set_yticks([0, 1])
             ax.grid(alpha=0.3)
@@ -265,7 +278,7 @@ def diagnosis_figure(scenario: ScenarioConfig, logs: Logs) -> Figure:
         ax.set_xlabel("")
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(
-        f"{sc.name}: diagnosis by the {sc.diagnosis}: {_diagnosis_verdict(sc, summary)}"
+        f"{sc.name}: diagnosis by the {sc.diagnosis}: {_diagnosis_verdict(sc, summary, struck)}"
     )
     fig.tight_layout()
     return fig
@@ -295,7 +308,7 @@ def scenario_figures(
     puts the camera's RMS errors in its legend."""
     sc, t = scenario, logs.time
     events = {
-        "fault_time": sc.faults.time_s if sc.faults.wheels else None,
+        "fault_time": fault_strike_time(sc, logs),
         "goal_time": time_to_goal(sc, logs),
     }
     limit = sc.simulated_robot.torque_limit_Nm
@@ -385,7 +398,7 @@ def fault_case_figure(
     sc, t = scenario, logs.time
     robot = sc.simulated_robot
     events = {
-        "fault_time": sc.faults.time_s if sc.faults.wheels else None,
+        "fault_time": fault_strike_time(sc, logs),
         "goal_time": summary["time_to_goal_position_s"],
     }
     fig = Figure(figsize=(13, 9))
