@@ -1,9 +1,11 @@
 # Robustness of the fault-tolerant loop: random feasible start and goal in
 # the thesis's workspace (scenario 1's wall and obstacles), every fault set
-# including none, a fault time uniform in 2-20 s, and the hypothesis bank
-# diagnosing in the loop (no oracle).
+# including none, each fault striking while the robot moves (once it has
+# covered a share uniform in 0.1-0.8 of its start-to-goal distance), and the
+# hypothesis bank diagnosing in the loop (no oracle). Each run ends 2 s after
+# the robot comes to rest at its goal (stop_at_rest_s, the studies' default).
 name: robustness
-description: "1000 runs: random start/goal, every fault set, fault at 2-20 s, bank diagnosis"
+description: "1000 runs: random start/goal, every fault set, fault at 10-80 % of the way, bank diagnosis"
 base: scenario1
 seed: 2026
 samples: 1000
@@ -21,6 +23,6 @@ min_start_goal_distance_m: 1.0
 max_tries: 200
 faults:
   sets: [[], [1], [2], [3], [4], [1, 2], [1, 3], [1, 4], [2, 3], [2, 4], [3, 4]]
-  time_s: {uniform: [2.0, 20.0]}
+  progress: {uniform: [0.1, 0.8]}
 diagnosis: [bank]
 camera: [false]

@@ -152,8 +152,13 @@ class FaultDistribution:
     #: takes two degrees of freedom, so a sample with two faulty wheels
     #: draws from the other kinds.
     kinds: list[str] = dataclasses.field(default_factory=lambda: ["loss"])
-    #: When the wheels fail [s].
+    #: When the wheels fail [s]; unset (and no progress): the base
+    #: scenario's timing.
     time_s: Real | None = None
+    #: Or when the robot has covered this share, within (0, 1), of its
+    #: start-to-goal distance (the scenario's faults.progress), drawn per
+    #: sample; give at most one of time_s and progress.
+    progress: Real | None = None
     #: Effectiveness e of a partial fault (the wheel gives e times its
     #: command): fixed, uniform or choice within (0, 1).
     effectiveness: Real = dataclasses.field(default_factory=lambda: Real(fixed=0.5))
@@ -186,8 +191,22 @@ class FaultDistribution:
                 "locked wheel takes two degrees of freedom, two would leave "
                 "none; add loss or partial to kinds"
             )
+        if self.time_s is not None and self.progress is not None:
+            raise ValueError(
+                f"{name}: give one of time_s (>= 0 s) and progress (within "
+                "(0, 1)), not both"
+            )
         if self.time_s is not None:
             self.time_s.validate(f"{name}.time_s")
+        if self.progress is not None:
+            self.progress.validate(f"{name}.progress")
+            low, high = self.progress.support()
+            if not (0.0 < low and high < 1.0):
+                raise ValueError(
+                    f"{name}.progress must draw within (0, 1) (fixed, uniform "
+                    f"or choice; a normal is unbounded); got values in "
+                    f"[{low}, {high}]"
+                )
         self.effectiveness.validate(f"{name}.effectiveness")
         low, high = self.effectiveness.support()
         if PARTIAL in self.kinds and not (0.0 < low and high < 1.0):
@@ -228,6 +247,10 @@ class StudyConfig:
     #: Wall-time limit of one run [s]: past it the run is recorded as
     #: timed out.
     timeout_s: float = 600.0
+    #: Each run ends once the robot has been at its goal and at rest this
+    #: long [s] (the scenario's stop_at_rest_s); 0 or null: every run lasts
+    #: its duration.
+    stop_at_rest_s: float | None = 2.0
     start: PoseDistribution = dataclasses.field(default_factory=PoseDistribution)
     goal: PoseDistribution = dataclasses.field(default_factory=PoseDistribution)
     #: Closest allowed start-goal distance [m] of a drawn pair.
@@ -269,6 +292,13 @@ class StudyConfig:
             ">= 0",
             lambda v: math.isfinite(v) and v >= 0,
         )
+        if self.stop_at_rest_s is not None:
+            check(
+                f"{name}: stop_at_rest_s",
+                self.stop_at_rest_s,
+                ">= 0 s (0 or null: off)",
+                lambda v: math.isfinite(v) and v >= 0,
+            )
         if self.duration_s is not None:
             check(
                 f"{name}: duration_s",
@@ -343,6 +373,7 @@ def sample_scenario(
     sc.name = f"{study.name}-{index:05d}"
     if study.duration_s is not None:
         sc.duration_s = study.duration_s
+    sc.stop_at_rest_s = study.stop_at_rest_s
     if study.obstacle_layouts is not None:
         layout = int(rng.integers(len(study.obstacle_layouts)))
         sc.workspace.obstacles = copy.deepcopy(study.obstacle_layouts[layout])
@@ -355,14 +386,16 @@ def sample_scenario(
         else list(_choose(rng, faults.sets))
     )
     kind = _choose(rng, _possible_kinds(faults.kinds, wheels, index))
-    fault_time = (
-        base.faults.time_s
-        if faults.time_s is None
-        else max(0.0, faults.time_s.draw(rng))
-    )
+    if faults.time_s is not None:
+        fault_time, fault_progress = max(0.0, faults.time_s.draw(rng)), None
+    elif faults.progress is not None:
+        fault_time, fault_progress = None, faults.progress.draw(rng)
+    else:
+        fault_time, fault_progress = base.faults.time_s, base.faults.progress
     effectiveness = faults.effectiveness.draw(rng)
     sc.faults.wheels = wheels
     sc.faults.time_s = fault_time
+    sc.faults.progress = fault_progress
     sc.faults.kinds = [
         WheelFaultConfig(w, kind, effectiveness)
         if kind == PARTIAL
@@ -410,6 +443,7 @@ def sample_scenario(
         "fault_set": "+".join(str(w) for w in wheels) or "none",
         "fault_kind": kind if wheels else "none",
         "fault_time_s": fault_time,
+        "fault_progress": fault_progress,
         "effectiveness": effectiveness if (wheels and kind == "partial") else 1.0,
         "diagnosis": sc.diagnosis,
         "camera": sc.camera.enabled,

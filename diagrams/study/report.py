@@ -42,16 +42,29 @@ def succeeded(row) -> bool:
     )
 
 
+def fault_time(row) -> float | None:
+    """When the run's faults struck [s] (the summary's
+    faults.strike_time_s); None if they did not strike within the run.
+    (Rows written before the summary recorded the strike: the drawn
+    fault_time_s.)"""
+    if "faults.strike_time_s" in row:
+        return row["faults.strike_time_s"]
+    return row.get("fault_time_s")
+
+
 def fault_after_arrival(row) -> bool:
-    """A fault that struck once the robot was at its goal: at rest the
+    """A fault that struck once the robot was at its goal, or not at all
+    in a run that reached it (the run ended at rest first): at rest the
     wheels carry (almost) no torque, so no pose measurement can show it."""
     arrival = row.get("time_to_goal_s")
-    return (
-        row.get("fault_set") not in (None, "none")
-        and arrival is not None
-        and math.isfinite(arrival)
-        and row["fault_time_s"] >= arrival
-    )
+    if (
+        row.get("fault_set") in (None, "none")
+        or arrival is None
+        or not math.isfinite(arrival)
+    ):
+        return False
+    struck = fault_time(row)
+    return struck is None or struck >= arrival
 
 
 def diagnosis_correct(row) -> bool | None:
@@ -95,9 +108,10 @@ def _quantiles(values) -> dict:
 
 def isolation_delay(row) -> float | None:
     t = row.get("diagnosis.isolation_time_s")
-    if t is None or row.get("fault_set") == "none":
+    struck = fault_time(row)
+    if t is None or struck is None or row.get("fault_set") == "none":
         return None
-    return t - row["fault_time_s"]
+    return t - struck
 
 
 def summarize_study(rows, elapsed_s=math.nan) -> dict:
@@ -135,6 +149,14 @@ def summarize_study(rows, elapsed_s=math.nan) -> dict:
         "slip_time_fraction": _quantiles(r.get("slip_time_fraction") for r in ok),
         "max_wheel_speed_radps": _quantiles(r.get("max_wheel_speed_radps") for r in ok),
         "run_wall_time_s": _quantiles(r.get("run_wall_time_s") for r in rows),
+        "ended": {
+            e: sum(1 for r in ok if r.get("ended", "duration") == e)
+            for e in sorted({r.get("ended", "duration") for r in ok})
+        },
+        "sim_time_s": {
+            "total": float(sum(r.get("sim_time_s") or 0.0 for r in ok)),
+            **_quantiles(r.get("sim_time_s") for r in ok),
+        },
         "elapsed_s": elapsed_s,
     }
 
