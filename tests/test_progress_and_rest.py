@@ -1,0 +1,214 @@
+"""Faults timed by the motion (faults.progress) and runs that end at rest
+at the goal (stop_at_rest_s), checked against the logged poses and
+velocities."""
+
+import math
+
+import numpy as np
+import pytest
+from pydrake.systems.framework import EventStatus
+
+from diagrams.analysis.scenario import (
+    REST_SPEED_MPS,
+    REST_YAW_RATE_RADPS,
+    summarize_scenario,
+)
+from diagrams.closed_loop import simulate_scenario
+from diagrams.scenario import load_scenario
+from diagrams.simulation import compose_monitors
+from diagrams.study.config import (
+    FaultDistribution,
+    Real,
+    StudyConfig,
+    sample_scenario,
+)
+from diagrams.study.report import fault_after_arrival, summarize_study
+
+
+def _progress(scenario, xy):
+    """1 - |p - goal| / |start - goal| per row of `xy`."""
+    start, goal = np.asarray(scenario.start[:2]), np.asarray(scenario.goal[:2])
+    return 1.0 - np.linalg.norm(xy - goal, axis=1) / np.linalg.norm(start - goal)
+
+
+def _progress_scenario(share, delay_s=0.0):
+    sc = load_scenario("scenario2")
+    sc.faults.time_s = None
+    sc.faults.progress = share
+    sc.faults.oracle_delay_s = delay_s
+    period = sc.controller_config().period_s
+    sc.log_period_s = period  # a log sample at every check
+    sc.duration_s = 20.0
+    return sc.validate(), period
+
+
+def test_a_fault_timed_by_progress_strikes_within_one_controller_period():
+    share, delay = 0.3, 0.25
+    sc, period = _progress_scenario(share, delay)
+    run = simulate_scenario(sc)
+    summary = summarize_scenario(sc, run.logs)
+    faults = summary["faults"]
+    t = run.logs.time
+    struck = faults["strike_time_s"]
+    assert struck is not None and 0.0 < struck < t[-1]
+    k = int(np.argmin(np.abs(t - struck)))
+    assert t[k] == pytest.approx(struck, abs=1e-9)
+    assert t[k] - t[k - 1] == pytest.approx(period)
+    covered = _progress(sc, run.logs["pose"][:, :2])
+    # At the strike the robot has covered the share; one period earlier it
+    # had not, nor at any sample before.
+    assert covered[k] >= share
+    assert np.all(covered[:k] < share)
+    # Where it struck: the logged pose at that time.
+    np.testing.assert_allclose(
+        [faults["strike_x_m"], faults["strike_y_m"]], run.logs["pose"][k, :2]
+    )
+    assert faults["strike_progress"] == pytest.approx(covered[k])
+    # The oracle reports the fault `delay` after the strike (the first log
+    # sample at or after it), and not before.
+    isolated = summary["diagnosis"]["isolation_time_s"]
+    assert struck + delay - 1e-9 <= isolated <= struck + delay + period + 1e-9
+    assert summary["diagnosis"]["isolated_wheels"] == [1]
+    # The lost wheel gets no torque from then on (the current loop decays
+    # from the strike: its time constant is far below the second here).
+    later = t >= struck + 1.0
+    assert np.abs(run.logs["applied_torque"][later, 0]).max() < 1e-6
+    assert np.abs(run.logs["applied_torque"][:k, 0]).max() > 0.1
+
+
+def test_faults_take_a_time_or_a_progress_not_both():
+    sc = load_scenario("scenario2")
+    sc.faults.progress = 0.5
+    with pytest.raises(ValueError, match=r"faults: give one of time_s .* progress"):
+        sc.validate()
+    sc.faults.time_s = None
+    for bad in (0.0, 1.0, -0.2, math.nan):
+        sc.faults.progress = bad
+        with pytest.raises(ValueError, match=r"faults.progress must be in \(0, 1\)"):
+            sc.validate()
+    study = StudyConfig(
+        faults=FaultDistribution(time_s=Real(fixed=1.0), progress=Real(fixed=0.5))
+    )
+    with pytest.raises(ValueError, match="give one of time_s"):
+        study.validate()
+    study.faults = FaultDistribution(progress=Real(uniform=[0.0, 0.5]))
+    with pytest.raises(ValueError, match=r"progress must draw within \(0, 1\)"):
+        study.validate()
+
+
+def test_a_study_draws_the_progress_per_sample():
+    study = StudyConfig(
+        base="scenario2",
+        faults=FaultDistribution(progress=Real(uniform=[0.2, 0.6])),
+    ).validate()
+    base = load_scenario("scenario2")
+    shares = []
+    for i in range(5):
+        sc, drawn = sample_scenario(study, base, i)
+        sc.validate()
+        assert sc.faults.time_s is None and drawn["fault_time_s"] is None
+        assert sc.faults.progress == drawn["fault_progress"]
+        assert 0.2 <= sc.faults.progress <= 0.6
+        assert sc.stop_at_rest_s == 2.0  # the studies' default
+        shares.append(sc.faults.progress)
+    assert len(set(shares)) == 5
+
+
+def _rest_scenario(stop_at_rest_s, **changes):
+    sc = load_scenario("scenario2")
+    sc.duration_s = 20.0
+    sc.stop_at_rest_s = stop_at_rest_s
+    sc.log_period_s = sc.controller_config().period_s
+    for k, v in changes.items():
+        setattr(sc, k, v)
+    return sc.validate()
+
+
+def _settled(sc, logs):
+    """Per log sample: within the goal tolerances and at rest."""
+    pose, v = logs["pose"], logs["body_velocity"]
+    position = np.hypot(pose[:, 0] - sc.goal[0], pose[:, 1] - sc.goal[1])
+    heading = np.abs(np.angle(np.exp(1j * (pose[:, 2] - sc.goal[2]))))
+    return (
+        (position <= sc.position_tolerance_m)
+        & (heading <= sc.heading_tolerance_rad)
+        & (np.hypot(v[:, 0], v[:, 1]) < REST_SPEED_MPS)
+        & (np.abs(v[:, 2]) < REST_YAW_RATE_RADPS)
+    )
+
+
+def test_a_run_ends_once_at_rest_at_its_goal_and_a_restless_one_runs_its_duration():
+    hold = 1.0
+    stopped = simulate_scenario(_rest_scenario(hold))
+    summary = summarize_scenario(stopped.scenario, stopped.logs)
+    t = stopped.logs.time
+    assert summary["ended"] == "at_rest"
+    assert summary["sim_time_s"] == t[-1] < stopped.scenario.duration_s
+    assert not stopped.logs.records["interrupted"]
+    settled = _settled(stopped.scenario, stopped.logs)
+    # Within tolerance and slow over the last `hold` seconds, and not
+    # settled at most two controller periods before that: it ended as soon
+    # as due.
+    period = stopped.scenario.controller_config().period_s
+    last_unsettled = t[~settled][-1]
+    assert hold < t[-1] - last_unsettled <= hold + 2 * period + 1e-9
+    # With a goal tolerance it cannot meet, the same robot never rests at
+    # its goal: the run lasts its duration, through the same motion.
+    restless = simulate_scenario(_rest_scenario(hold, position_tolerance_m=1e-9))
+    summary = summarize_scenario(restless.scenario, restless.logs)
+    assert summary["ended"] == "duration"
+    assert restless.logs.time[-1] == restless.scenario.duration_s
+    n = t.size - 1  # the stopped run's last sample is a forced one
+    for name in ("pose", "body_velocity", "applied_torque"):
+        np.testing.assert_array_equal(
+            restless.logs[name][:n], stopped.logs[name][:n], err_msg=name
+        )
+    # A run that a stop request ends first is "interrupted".
+    calls = iter(range(100))
+    interrupted = simulate_scenario(
+        _rest_scenario(hold), stop=lambda: next(calls) == 99
+    )
+    assert summarize_scenario(interrupted.scenario, interrupted.logs)["ended"] == (
+        "interrupted"
+    )
+
+
+def test_composed_monitors_run_in_order_and_the_first_ending_one_wins():
+    calls = []
+
+    def passes(context):
+        calls.append("passes")
+        return None
+
+    def ends(context):
+        calls.append("ends")
+        return EventStatus.ReachedTermination(None, "done")
+
+    def never_reached(context):
+        calls.append("never")
+        return None
+
+    status = compose_monitors(passes, None, ends, never_reached)(None)
+    assert status.severity() == EventStatus.Severity.kReachedTermination
+    assert calls == ["passes", "ends"]
+
+
+def test_the_study_summary_sums_the_simulated_time_and_times_faults_by_their_strike():
+    rows = [
+        {"status": "ok", "diagnosis": "oracle", "sim_time_s": 12.5, "ended": "at_rest"},
+        {
+            "status": "ok",
+            "diagnosis": "oracle",
+            "sim_time_s": 60.0,
+            "ended": "duration",
+        },
+        {"status": "timeout"},
+    ]
+    summary = summarize_study(rows)
+    assert summary["sim_time_s"]["total"] == 72.5
+    assert summary["ended"] == {"at_rest": 1, "duration": 1}
+    faulty = {"fault_set": "1", "time_to_goal_s": 8.0, "fault_time_s": None}
+    assert not fault_after_arrival({**faulty, "faults.strike_time_s": 3.0})
+    assert fault_after_arrival({**faulty, "faults.strike_time_s": 9.0})
+    # Never struck in a run that reached its goal (it ended at rest first).
+    assert fault_after_arrival({**faulty, "faults.strike_time_s": None})
