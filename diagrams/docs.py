@@ -31,6 +31,7 @@ from pydrake.common.yaml import yaml_dump_typed
 
 from diagrams import report
 from diagrams.analysis.logs import RECORDS, SIGNALS
+from diagrams.analysis.scenario import RUN_END_AND_STRIKE_KEYS
 from diagrams.fault_matrix import FAULT_MATRIX_FILES
 from diagrams.scenario import ScenarioConfig
 from diagrams.viz.figures import CAMERA_FIGURES, PLANT_FIGURES, SCENARIO_FIGURES
@@ -391,6 +392,18 @@ def outputs_markdown() -> str:
             f"| `record_{key}` | {unit} | "
             f"{', '.join(commands[r] for r in runs)} | {_cell(what)} |"
         )
+    lines += [
+        "",
+        "summary.json's keys of the run's end and of the faults' strike "
+        "(`diagrams.analysis.scenario.RUN_END_AND_STRIKE_KEYS`; a study's "
+        "rows hold them as columns, nested keys joined with dots; `float?` "
+        "may be null):",
+        "",
+        "| key | type | meaning |",
+        "| --- | --- | --- |",
+    ]
+    for key, (kind, what) in RUN_END_AND_STRIKE_KEYS.items():
+        lines.append(f"| `{key}` | {kind} | {_cell(what)} |")
     return "\n".join(lines)
 
 

@@ -11,6 +11,7 @@ from pydrake.systems.framework import EventStatus
 from diagrams.analysis.scenario import (
     REST_SPEED_MPS,
     REST_YAW_RATE_RADPS,
+    RUN_END_AND_STRIKE_KEYS,
     summarize_scenario,
 )
 from diagrams.closed_loop import simulate_scenario
@@ -74,6 +75,13 @@ def test_a_fault_timed_by_progress_strikes_within_one_controller_period():
     later = t >= struck + 1.0
     assert np.abs(run.logs["applied_torque"][later, 0]).max() < 1e-6
     assert np.abs(run.logs["applied_torque"][:k, 0]).max() > 0.1
+    # The declared keys and types of the run's end and the strike.
+    for key, (kind, _) in RUN_END_AND_STRIKE_KEYS.items():
+        value = summary
+        for part in key.split("."):
+            value = value[part]
+        types = {"str": (str,), "float?": (float, type(None))}[kind]
+        assert isinstance(value, types), (key, value)
 
 
 def test_faults_take_a_time_or_a_progress_not_both():

@@ -156,6 +156,16 @@ RECORDS = {
         ("scenario", "plant"),
         "Ctrl-C stopped the run early; the logs end at the time reached",
     ),
+    "ended": (
+        "str",
+        ("scenario",),
+        'why the run ended: "duration", "at_rest" (stop_at_rest_s) or "interrupted"',
+    ),
+    "fault_strike": (
+        "s, m, m",
+        ("scenario",),
+        "(3,): time, x and y where the faults struck (inf, NaN, NaN if they did not)",
+    ),
     "camera_frame_times_s": (
         "s",
         ("scenario",),
