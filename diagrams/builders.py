@@ -212,12 +212,12 @@ def add_pose_measurement(
 
 
 def add_fault_oracle(
-    builder: DiagramBuilder, faults: FaultConfig, actuation: Actuation
+    builder: DiagramBuilder, faults: FaultConfig, actuation: Actuation | None = None
 ) -> FaultOracle:
     """The injected faults (the faulty set, each wheel's effectiveness and
     lock), reported `faults.oracle_delay_s` after they strike: after the
-    fixed time, or, for faults timed by the motion, after the strike time
-    that `actuation`'s injector outputs."""
+    fixed time, or, for faults timed by the motion (`faults.progress`), after
+    the strike time that `actuation`'s injector outputs (required then)."""
     oracle = builder.AddNamedSystem(
         "fault_oracle",
         FaultOracle(
@@ -225,6 +225,11 @@ def add_fault_oracle(
         ),
     )
     if faults.fixed_time_s() is None:
+        if actuation is None:
+            raise ValueError(
+                "add_fault_oracle: faults timed by progress need the actuation "
+                "whose injector times them"
+            )
         builder.Connect(
             actuation.injector.GetOutputPort("fault_time"),
             oracle.GetInputPort("fault_time"),
