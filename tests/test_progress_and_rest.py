@@ -220,3 +220,14 @@ def test_the_study_summary_sums_the_simulated_time_and_times_faults_by_their_str
     assert fault_after_arrival({**faulty, "faults.strike_time_s": 9.0})
     # Never struck in a run that reached its goal (it ended at rest first).
     assert fault_after_arrival({**faulty, "faults.strike_time_s": None})
+
+
+def test_the_documented_rest_thresholds_are_the_summarys():
+    from diagrams import docs
+    from diagrams.scenario import ScenarioConfig
+
+    doc = docs.field_docs(ScenarioConfig)["stop_at_rest_s"]
+    assert f"< {REST_SPEED_MPS:g} m/s" in doc
+    assert f"< {REST_YAW_RATE_RADPS:g} rad/s" in doc
+    readme = docs.README.read_text()
+    assert f"< {REST_SPEED_MPS:g} m/s and |omega| < {REST_YAW_RATE_RADPS:g}" in readme

@@ -188,9 +188,12 @@ def rest_summary(scenario: ScenarioConfig, logs: Logs) -> dict:
 def summarize_scenario(scenario: ScenarioConfig, logs: Logs) -> dict:
     """summary.json of a run: goal, clearance, torques, friction, slip,
     motors (wheel speeds against the motor curve), rest after the goal,
-    faults (with their kinds), allocation and diagnosis (and the camera's
-    accuracy when it closed the loop). `wall_time_s` and `realtime_factor` are the run's wall-clock
-    record."""
+    faults (with their kinds, and when and where they struck), how the run
+    ended, allocation and diagnosis (and the camera's accuracy when it
+    closed the loop): the keys of `RUN_END_AND_STRIKE_KEYS` among them.
+    Every figure is over the logs, i.e. the simulated time actually run
+    (`sim_time_s`, less than duration_s when the run ended at rest).
+    `wall_time_s` and `realtime_factor` are the run's wall-clock record."""
     sc = scenario
     position, heading = goal_errors(sc, logs)
     goal_time = time_to_goal(sc, logs)
