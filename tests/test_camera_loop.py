@@ -60,12 +60,18 @@ def test_nothing_downstream_of_the_camera_reads_the_ground_truth():
     # exports them for the logs) ...
     motor_feedback = {r for r in readers if r.get_name() == "wheel_speeds_selector"}
     assert len(motor_feedback) == 1
-    # (The selectors of the true state that only the exported outputs read.)
+    # (The selectors of the true state that only the exported outputs read,
+    # and the fault injector: the world's, it times a fault by the true
+    # pose.)
     logged_only = {
         r
         for r in readers
         if r.get_name().endswith("_selector")
-        and not any(source is r for _, (source, _) in connections)
+        and all(
+            reader is loop.actuation.injector
+            for (reader, _), (source, _) in connections
+            if source is r
+        )
     }
     assert {r.get_name() for r in logged_only} == {
         "pose_selector",

@@ -248,14 +248,19 @@ def test_a_robot_resting_at_its_goal_is_not_taken_for_a_locked_one():
 
 
 def test_a_single_fault_does_not_grow_into_a_pair_at_its_onset():
-    # Sample 940 of the shipped robustness study: wheel 2 fails at 4.45 s
-    # while the robot drives; the bank isolates {2} at 4.97 s, and for a
-    # tenth of a second after that the pair 2&3 explains the transient
-    # best. Grown at once (no hold), the set became {2, 3}.
-    from diagrams.study.config import load_study
+    # Sample 940 of the robustness study with its faults at a time uniform
+    # in 2-20 s (as it was shipped before they were timed by progress) and
+    # runs of their whole duration: wheel 2 fails at 4.45 s while the robot
+    # drives; the bank isolates {2} at 4.97 s, and for a tenth of a second
+    # after that the pair 2&3 explains the transient best. Grown at once
+    # (no hold), the set became {2, 3}.
+    from diagrams.study.config import Real, load_study
     from diagrams.study.runner import run_sample
 
     study, base = load_study("robustness")
+    study.faults.progress = None
+    study.faults.time_s = Real(uniform=[2.0, 20.0])
+    study.stop_at_rest_s = None
     row = run_sample(study, base, 940)
     assert row["fault_set"] == "2" and row["status"] == "ok"
     assert row["diagnosis.isolated_wheels"] == "2"
