@@ -27,7 +27,7 @@ from diagrams.analysis.diagnosis import (
 )
 from diagrams.analysis.logs import Logs
 from diagrams.analysis.plant import summarize_plant_run
-from diagrams.analysis.scenario import summarize_scenario
+from diagrams.analysis.scenario import fault_strike_time, summarize_scenario
 from diagrams.scenario import ScenarioConfig, load_scenario
 from diagrams.viz.figures import (
     plant_figures,
@@ -63,7 +63,8 @@ SCENARIO_FILES = {
     "torque and friction maxima, slip statistics, the motors (largest wheel "
     "speed against the no-load speed, time on the back-EMF limit, torque "
     "above what the motor gives), rest after the goal (settle_after_goal_s), "
-    "faults with their kinds, allocation, diagnosis "
+    "faults with their kinds and when and where they struck, how the run "
+    "ended (duration, at_rest, interrupted), allocation, diagnosis "
     "(source, isolated_wheels, isolation_time_s), wall-clock time and "
     "real-time factor; with the camera its estimate errors and detection "
     "rate",
@@ -132,7 +133,7 @@ def report_scenario(out_dir) -> dict:
         goal=scenario.goal,
         extra=None if camera is None else camera_overlay(camera),
         faulty_wheels=scenario.faults.wheels,
-        fault_time=scenario.faults.time_s,
+        fault_time=fault_strike_time(scenario, logs),
         fault_state=logs["fault_state"],
     )
     return summary
