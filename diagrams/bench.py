@@ -1,7 +1,6 @@
 """`mecanum-ftc bench`: speed figures of the simulation, printed as JSON."""
 
 import json
-import math
 import time
 
 import numpy as np
@@ -130,37 +129,45 @@ class _ProbeLag(LeafSystem):
         derivatives.SetFromVector((self._u.Eval(context) - x) * 200.0)
 
 
-def drake_probe_s(steps: int = 10_000, repeats: int = 3) -> float:
-    """Seconds (best of `repeats`) that Drake's Simulator takes for `steps`
-    fixed 5 ms RK3 steps of a C++ source and gain feeding `_ProbeLag`:
-    Drake's and pybind11's dispatch plus a small Python callback, the cost
-    that a closed-loop step is made of. It gauges a machine for these
-    figures where `python_probe_s` does not: on the 2-core machines seen so
-    far, two with the same pure-Python speed ran the closed loop at speeds
-    2.2x apart (the same 189 million instructions a simulated second)."""
+#: The fixed step of `drake_probe_s` [s].
+DRAKE_PROBE_STEP_S = 0.005
+
+
+def drake_probe(steps: int) -> tuple[float, Simulator]:
+    """One run of `drake_probe_s`: `steps` fixed 5 ms RK3 steps (from rest)
+    of a C++ source and gain feeding `_ProbeLag`; (wall seconds of the
+    steps, the Simulator after them)."""
     builder = DiagramBuilder()
     source = builder.AddSystem(ConstantVectorSource(np.ones(4)))
     gain = builder.AddSystem(MatrixGain(np.eye(4)))
     lag = builder.AddSystem(_ProbeLag())
     builder.Connect(source.get_output_port(), gain.get_input_port())
     builder.Connect(gain.get_output_port(), lag.get_input_port())
-    diagram = builder.Build()
-    best = math.inf
-    for _ in range(repeats):
-        simulator = Simulator(diagram)
-        ApplySimulatorConfig(
-            SimulatorConfig(
-                integration_scheme="runge_kutta3",
-                max_step_size=0.005,
-                use_error_control=False,
-            ),
-            simulator,
-        )
-        simulator.Initialize()
-        start = time.perf_counter()
-        simulator.AdvanceTo(steps * 0.005)
-        best = min(best, time.perf_counter() - start)
-    return round(best, 3)
+    simulator = Simulator(builder.Build())
+    ApplySimulatorConfig(
+        SimulatorConfig(
+            integration_scheme="runge_kutta3",
+            max_step_size=DRAKE_PROBE_STEP_S,
+            use_error_control=False,
+        ),
+        simulator,
+    )
+    simulator.Initialize()
+    start = time.perf_counter()
+    simulator.AdvanceTo(steps * DRAKE_PROBE_STEP_S)
+    return time.perf_counter() - start, simulator
+
+
+def drake_probe_s(steps: int = 10_000, repeats: int = 3) -> float:
+    """Seconds (best of `repeats`) that Drake's Simulator takes for `steps`
+    fixed 5 ms RK3 steps of a C++ source and gain feeding `_ProbeLag`
+    (`drake_probe`): Drake's and pybind11's dispatch plus a small Python
+    callback, the cost that a closed-loop step is made of. It gauges a
+    machine for these figures where `python_probe_s` does not: on the
+    2-core machines seen so far, two with the same pure-Python speed ran
+    the closed loop at speeds 2.2x apart (the same 189 million
+    instructions a simulated second)."""
+    return round(min(drake_probe(steps)[0] for _ in range(repeats)), 3)
 
 
 def run_bench(duration_s: float = 20.0, repeats: int = 3) -> dict:

@@ -1,4 +1,4 @@
-"""Issue 5's acceptance: the thesis's experimental loop (figure 5-27) with
+"""The camera loop: the thesis's experimental loop (figure 5-27) with
 the rendered ceiling camera closing the loop, and the section 5.5
 diagnosis experiments on camera poses only."""
 

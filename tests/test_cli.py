@@ -461,7 +461,7 @@ def test_a_bad_input_is_one_line_exit_2_and_changes_nothing(
     assert out == ""
 
 
-def test_the_table_covers_the_cases_of_the_issue():
+def test_the_table_covers_the_bad_input_cases():
     assert len(BAD_INPUTS) >= 20
     ids = {case[0] for case in BAD_INPUTS}
     assert {"yaml-syntax", "string-for-number", "duration-inf"} <= ids
@@ -544,14 +544,71 @@ def test_a_failure_while_writing_keeps_the_old_folder(
 
 
 # ------------------------------------------------------------- interrupts
+#: A test seam for the Ctrl-C tests, loaded by the command's interpreter as
+#: its sitecustomize (from the folder that MECANUM_TEST_HOLD names): the
+#: simulation holds after its STEPS-th integrator step (touching "stepping")
+#: until the SIGINT handler has raised the stop request, and the result
+#: folder is held before it is written (touching "writing") until a second
+#: SIGINT: the signals arrive where the test means them on any machine.
+HOLD_HOOK = """
+import contextlib, os, pathlib, time
+import diagrams.interrupt, diagrams.output
+
+HOLD = pathlib.Path(os.environ["MECANUM_TEST_HOLD"])
+STEPS = 400  # integrator steps: a few simulated seconds of scenario1
+_read = diagrams.interrupt.StopRequest.__call__
+_output_directory = diagrams.output.output_directory
+_calls = [0]
+
+def _held_stop(self):
+    _calls[0] += 1
+    if _calls[0] == STEPS:
+        (HOLD / "stepping").touch()
+        deadline = time.monotonic() + 120.0
+        while not _read(self) and time.monotonic() < deadline:
+            time.sleep(0.01)
+    return _read(self)
+
+@contextlib.contextmanager
+def _held_output_directory(*args, **kwargs):
+    (HOLD / "writing").touch()
+    deadline = time.monotonic() + 120.0
+    while time.monotonic() < deadline:
+        time.sleep(0.01)
+    with _output_directory(*args, **kwargs) as tmp:
+        yield tmp
+
+diagrams.interrupt.StopRequest.__call__ = _held_stop
+if os.path.exists(HOLD / "hold_writing"):
+    diagrams.output.output_directory = _held_output_directory
+"""
+
+
+def wait_for_file(path, command, timeout=120.0):
+    """Waits until the command's hook touched `path`."""
+    deadline = time.monotonic() + timeout
+    while not path.exists():
+        assert command.process.poll() is None, command.stderr[-2000:]
+        assert time.monotonic() < deadline, command.stderr[-2000:]
+        time.sleep(0.01)
+
+
 class Command:
     """The command as a user starts it (its own process group, progress
     shown); a thread collects its stderr as it comes."""
 
-    def __init__(self, args, cwd=ROOT):
+    def __init__(self, args, cwd=ROOT, hold=None):
+        env = None
+        if hold is not None:
+            env = dict(os.environ, MECANUM_TEST_HOLD=str(hold))
+            path = [str(hold), ROOT, os.environ.get("PYTHONPATH", "")]
+            env["PYTHONPATH"] = os.pathsep.join(p for p in path if p)
+            (hold / "sitecustomize.py").write_text(HOLD_HOOK)
+        self.hold = hold
         self.process = subprocess.Popen(
             [sys.executable, "-m", "diagrams", *args],
             cwd=cwd,
+            env=env,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -599,9 +656,10 @@ class Command:
 
 
 def test_ctrl_c_stops_the_simulation_and_writes_what_exists(tmp_path):
-    out = tmp_path / "s1"
-    command = Command(["simulate", "scenario1", "--out", str(out)])
-    seen = command.wait_for_progress(r"([\d.]+)/60\.00 sim s", 2.0)
+    out, hold = tmp_path / "s1", tmp_path / "hold"
+    hold.mkdir()
+    command = Command(["simulate", "scenario1", "--out", str(out)], hold=hold)
+    wait_for_file(hold / "stepping", command)  # held at its 400th step
     command.interrupt()
     status, stdout = command.finish()
     assert status == 130, command.stderr[-2000:]
@@ -609,7 +667,11 @@ def test_ctrl_c_stops_the_simulation_and_writes_what_exists(tmp_path):
     assert "Traceback" not in command.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] is True
-    assert seen <= summary["sim_time_s"] < 60.0
+    # Stopped where it was held, short of the end; the progress bar (two
+    # decimals) never showed more than the time reached.
+    assert 0.0 < summary["sim_time_s"] < 60.0
+    seen = [float(v) for v in re.findall(r"([\d.]+)/60\.00 sim s", command.stderr)]
+    assert seen and seen[-1] <= summary["sim_time_s"] + 0.005
     assert json.loads(stdout)["interrupted"] is True
     # The logs cover the simulated time: from 0 to the time reached, every
     # log period, nothing missing.
@@ -621,14 +683,20 @@ def test_ctrl_c_stops_the_simulation_and_writes_what_exists(tmp_path):
     assert logs["pose"].shape[0] == logs.time.size
     for name in ("workspace.png", "pose.png", "replay.html", "scenario.yaml"):
         assert (out / name).exists(), name
-    assert os.listdir(tmp_path) == ["s1"]
+    assert sorted(os.listdir(tmp_path)) == ["hold", "s1"]
 
 
 def test_a_second_ctrl_c_quits_at_once_and_writes_nothing(tmp_path):
-    command = Command(["simulate", "scenario1", "--out", str(tmp_path / "s1")])
-    command.wait_for_progress(r"([\d.]+)/60\.00 sim s", 1.0)
+    hold = tmp_path / "hold"
+    hold.mkdir()
+    (hold / "hold_writing").touch()
+    out = tmp_path / "s1"
+    command = Command(["simulate", "scenario1", "--out", str(out)], hold=hold)
+    wait_for_file(hold / "stepping", command)
     command.interrupt()
-    time.sleep(0.2)
+    # The first Ctrl-C stopped the simulation: it is about to write.
+    wait_for_file(hold / "writing", command)
+    assert "interrupted: stopping at the current time" in command.stderr
     command.interrupt()
     status, _ = command.finish(60.0)
     assert status == 130, command.stderr[-2000:]
@@ -636,7 +704,7 @@ def test_a_second_ctrl_c_quits_at_once_and_writes_nothing(tmp_path):
         "mecanum-ftc simulate: interrupted; nothing written\n"
     )
     assert "Traceback" not in command.stderr
-    assert os.listdir(tmp_path) == []
+    assert os.listdir(tmp_path) == ["hold"]
 
 
 @pytest.mark.parametrize("workers", ["1", "2"])
@@ -800,10 +868,19 @@ def test_the_instruction_count_script_names_its_workloads(capsys):
     assert "must be one of closed_loop, plant" in error
 
 
-def test_the_drake_probe_times_its_steps():
-    from diagrams.bench import drake_probe_s
+def test_the_drake_probe_takes_its_fixed_rk3_steps():
+    from diagrams.bench import drake_probe
 
-    assert 0.0 < drake_probe_s(steps=20, repeats=1) < 5.0
+    wall_s, simulator = drake_probe(steps=5)
+    assert wall_s >= 0.0  # its value is the host's: `bench` reports it
+    integrator = simulator.get_integrator()
+    assert integrator.get_num_steps_taken() == 5
+    assert simulator.get_context().get_time() == pytest.approx(5 * 0.005)
+    # x' = 200 (1 - x) from x = 0 in fixed steps h = 5 ms: the error 1 - x
+    # shrinks by RK3's amplification 1 + z + z^2/2 + z^3/6 = 1/3 at
+    # z = -200 h = -1 each step, exactly.
+    x = simulator.get_context().get_continuous_state_vector().CopyToVector()
+    np.testing.assert_allclose(1.0 - x, np.full(4, 3.0**-5), rtol=1e-12)
 
 
 def test_the_live_view_moves_the_robot_of_the_replay_scene():

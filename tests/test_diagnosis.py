@@ -93,7 +93,7 @@ def test_diagnose_command_writes_its_report(tmp_path, capsys):
 @pytest.mark.slow
 @pytest.mark.parametrize("case", list(CASES))
 def test_the_diagnosis_holds_beyond_its_tuning_point(case):
-    # Issue 11's acceptance: every case, both strategies.
+    # Every case of the robustness table, both strategies, 100 false-alarm runs.
     for strategy, summary in run_case(case, false_alarm_runs=100).items():
         assert summary["accuracy"] == 1.0, (strategy, summary)
         assert summary["false_alarms"] == 0, (strategy, summary)

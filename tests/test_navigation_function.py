@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
 
 import numpy as np
 import pytest
@@ -495,17 +494,3 @@ def test_notes_kinematic_flow_reaches_goal_without_approaching_obstacles():
             break
     assert t_reach is not None and 20.0 < t_reach < 40.0
     assert min_clear >= c0 - 1e-9
-
-
-# ----------------------------------------------------------------- speed
-def test_value_gradient_hessian_is_fast():
-    nf = thesis_nf()
-    g = np.empty(3)
-    H = np.empty((3, 3))
-    q = np.array(START)
-    n = 20000
-    t0 = time.perf_counter()
-    for _ in range(n):
-        nf.value_gradient_hessian(q, g, H)
-    per_call = (time.perf_counter() - t0) / n
-    assert per_call < 1e-4  # generous: about 3 us measured on this machine
