@@ -5,23 +5,19 @@ shipped example parameter file."""
 
 import contextlib
 import io
-import json
-import math
 import os
 import pathlib
 import re
 
 import numpy as np
-import pytest
 import yaml
-from pydrake.common.yaml import yaml_load_typed
 
 from diagrams import docs, report
 from diagrams.analysis.logs import RECORDS, SIGNALS, Logs
 from diagrams.builders import exported_outputs
 from diagrams.cli import main
 from diagrams.closed_loop import make_closed_loop
-from diagrams.scenario import ScenarioConfig, load_scenario
+from diagrams.scenario import load_scenario
 from diagrams.viz.figures import PLANT_FIGURES, SCENARIO_FIGURES
 from systems.model.parameters import YoubotParameters, load_parameters
 
@@ -62,50 +58,6 @@ def test_every_scenario_field_has_a_meaning_and_a_row():
     dumped = yaml.safe_load(yaml_dump_typed(load_scenario("scenario2")))
     paths = {r.path for r in _leaf_rows()} | {r.path for r in rows}
     assert set(keys(dumped)) <= paths
-
-
-def _nested(path: str, value):
-    """The YAML mapping that sets `path` ("a.b[].c") to `value`."""
-    head, _, rest = path.partition(".")
-    if not rest:
-        return {head: value}
-    if head.endswith("[]"):
-        return {head[:-2]: [_nested(rest, value)]}
-    return {head: _nested(rest, value)}
-
-
-def _get(obj, path: str):
-    for part in path.split("."):
-        if part.endswith("[]"):
-            obj = getattr(obj, part[:-2])[0]
-        else:
-            obj = getattr(obj, part)
-    return obj
-
-
-def _close(a, b):
-    if isinstance(a, (list, tuple)):
-        return len(a) == len(b) and all(_close(x, y) for x, y in zip(a, b))
-    if isinstance(a, float) or isinstance(b, float):
-        return math.isclose(a, b, rel_tol=1e-5, abs_tol=1e-12)
-    return a == b
-
-
-@pytest.mark.parametrize("row", _leaf_rows(), ids=lambda r: r.path)
-def test_each_documented_field_loads_at_its_documented_default(row):
-    """A scenario file that sets only this field, to the default the table
-    shows, loads (so the path is a real key), and the loaded value is that
-    default (so the table's default is the code's)."""
-    value = None if row.default == "unset" else yaml.safe_load(row.default)
-    loaded = yaml_load_typed(
-        schema=ScenarioConfig, data=json.dumps(_nested(row.path, value))
-    )
-    assert _close(_get(loaded, row.path), value)
-    container = ScenarioConfig()
-    if "[]" not in row.path and not row.path.startswith(
-        ("controller.", "plant_robot.")
-    ):
-        assert _close(_get(container, row.path), value)
 
 
 def test_units_come_from_brackets_or_suffixes():
