@@ -4,8 +4,10 @@ what was simulated, a quiet --quiet, --version, help on every option and
 the live Meshcat view."""
 
 import argparse
+import contextlib
 import hashlib
 import importlib.util
+import io
 import json
 import os
 import re
@@ -747,14 +749,16 @@ def test_ctrl_c_cancels_the_fault_cases_not_finished(tmp_path):
     assert sorted(os.listdir(out / "cases")) == sorted(report["cases"])
 
 
-def test_diagnose_gives_the_same_report_on_workers_and_in_process(tmp_path):
-    reports = {}
-    for workers in ("1", "2"):
-        out = tmp_path / workers
-        args = ["diagnose", "--strategy", "bank", "--false-alarm-runs", "3"]
-        assert main([*args, "--workers", workers, "--quiet", "--out", str(out)]) == 0
-        reports[workers] = (out / "diagnosis.json").read_text()
-    assert reports["1"] == reports["2"]
+def test_diagnose_gives_the_same_report_on_workers_and_in_process(
+    tmp_path, diagnosis_report
+):
+    in_process, _ = diagnosis_report  # --workers 1
+    out = tmp_path / "2"
+    args = ["diagnose", "--false-alarm-runs", "1", "--workers", "2", "--quiet"]
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert main([*args, "--out", str(out)]) == 0
+    on_workers = (out / "diagnosis.json").read_text()
+    assert on_workers == (in_process / "diagnosis.json").read_text()
 
 
 def test_a_stopped_run_ends_its_logs_at_the_time_reached():

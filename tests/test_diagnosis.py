@@ -1,27 +1,34 @@
 """Fault isolation of every fault set from every first direction."""
 
-import json
+import itertools
 
 import numpy as np
 import pytest
 
-from diagrams.analysis.diagnosis import summarize
 from diagrams.analysis.scenario import summarize_scenario
-from diagrams.cli import main
 from diagrams.closed_loop import simulate_scenario
-from diagrams.diagnosis import DiagnosisConfig, false_alarm_run, run_matrix
+from diagrams.diagnosis import DiagnosisConfig, false_alarm_run
 from diagrams.robustness import CASES, run_case
 from diagrams.scenario import load_scenario
 
 
 @pytest.mark.parametrize("strategy", ["tables", "bank"])
-def test_every_fault_set_is_isolated_from_every_direction(strategy):
-    runs = run_matrix(strategy, DiagnosisConfig(), seed=100)
+def test_every_fault_set_is_isolated_from_every_direction(strategy, diagnosis_report):
+    _, report = diagnosis_report
+    runs = report[strategy]["runs"]
+    assert len(runs) == 44  # 11 fault sets (none included) x 4 first directions
+    fault_sets = [(), *itertools.combinations(range(1, 5), 1)]
+    fault_sets += itertools.combinations(range(1, 5), 2)
+    assert {(tuple(r["true_set"]), r["first_direction"]) for r in runs} == {
+        (f, d) for f in fault_sets for d in ("1a", "1b", "2a", "2b")
+    }
     wrong = [
-        (sorted(r.true_set), r.directions, r.isolated) for r in runs if not r.correct
+        (r["true_set"], r["motions"], r["isolated_set"])
+        for r in runs
+        if not r["correct"]
     ]
     assert not wrong
-    summary = summarize(runs, strategy=strategy)
+    summary = report[strategy]["summary"]
     assert summary["accuracy"] == 1.0
     assert summary["max_motions"] <= 2
     assert summary["false_alarms"] == 0
@@ -62,29 +69,20 @@ def test_bank_diagnoses_a_fault_during_navigation_and_the_robot_arrives(wheel):
     assert summary["reached_goal"] and not summary["collided"]
 
 
-def test_diagnose_command_writes_its_report(tmp_path, capsys):
-    out = tmp_path / "diag"
-    assert (
-        main(
-            [
-                "diagnose",
-                "--out",
-                str(out),
-                "--strategy",
-                "tables",
-                "--quiet",
-                "--false-alarm-runs",
-                "1",
-            ]
-        )
-        == 0
-    )
-    report = json.loads((out / "diagnosis.json").read_text())
-    summary = report["tables"]["summary"]
-    assert summary["accuracy"] == 1.0
-    assert summary["inconclusive"] == summary["faulty_runs_reported_healthy"] == 0
-    assert len(report["tables"]["runs"]) == 44
-    assert {r["outcome"] for r in report["tables"]["runs"]} == {"healthy", "isolated"}
+def test_diagnose_writes_both_strategies_report_by_default(diagnosis_report):
+    out, report = diagnosis_report
+    assert report["interrupted"] is False
+    for strategy in ("tables", "bank"):  # --strategy both, the default
+        summary = report[strategy]["summary"]
+        assert summary["accuracy"] == 1.0
+        assert summary["inconclusive"] == summary["faulty_runs_reported_healthy"] == 0
+        assert len(report[strategy]["runs"]) == 44
+        outcomes = {r["outcome"] for r in report[strategy]["runs"]}
+        assert outcomes == {"healthy", "isolated"}
+    # Only the bank estimates the effectiveness.
+    assert all("effectiveness" in r for r in report["bank"]["runs"])
+    assert not any("effectiveness" in r for r in report["tables"]["runs"])
+    assert len(report["false_alarm_runs"]) == 1
     tables = (out / "tables.md").read_text()
     assert "Table 3-2" in tables and "Table 3-3" in tables
     assert (out / "fig3-8_wheel3_1a.png").exists()
