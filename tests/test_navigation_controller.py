@@ -134,19 +134,55 @@ def test_saturation_scales_the_whole_command():
     )
 
 
-def test_speed_limit_caps_the_desired_velocity():
-    ctrl = NavigationFunctionController(
-        MODEL, WORKSPACE, GOAL, ControllerConfig(max_speed_mps=0.3)
-    )
+def _desired_velocity_of(ctrl, pose):
+    """The u_d that `ctrl` tracks at `pose`, read back from its torques at
+    rest: with the thesis's allocation on four healthy wheels (A_m A_m^+ =
+    I, unsaturated) the roll-mode acceleration of the torques is the law's
+    V_dot* = u_d_dot + descent - K (V - u_d); at V = 0, u_d_dot = 0 (it is
+    linear in q_dot) and so u_d = (V_dot* - descent) / K."""
     nf = ctrl.navigation_function(0)
+    gains = ControllerConfig().nominal
+    descent = -J_I(pose[2]).T @ nf.gradient(pose)
+    tau = ctrl.compute_torques(pose, np.zeros(3))
+    accel = MODEL.roll_mode_acceleration(np.zeros(3), tau)
+    return (accel - descent) / gains.K, gains.k_nf * descent
+
+
+def _capped(**caps):
+    config = ControllerConfig(
+        max_speed_mps=1e9, max_wheel_speed_fraction=1e9, allocation="thesis"
+    )
+    for name, value in caps.items():
+        setattr(config, name, value)
+    return NavigationFunctionController(MODEL, WORKSPACE, GOAL, config)
+
+
+def test_speed_limit_caps_the_desired_velocity():
     pose = np.array([1.0, -1.0, 0.0])  # steep part of phi
-    u_raw = -2.5 * J_I(0.0).T @ nf.gradient(pose)
+    u_d, u_raw = _desired_velocity_of(_capped(), pose)
+    np.testing.assert_allclose(u_d, u_raw, rtol=1e-9)  # no cap: the law's u_d
     assert np.hypot(*u_raw[:2]) > 0.3
-    # at u = u_d (no velocity error) the commanded acceleration is finite
-    # and the command's direction follows the scaled u_d
-    u_d = u_raw * 0.3 / np.hypot(*u_raw[:2])
-    tau = ctrl.compute_torques(pose, u_d)
-    assert np.all(np.isfinite(tau))
+    u_d, _ = _desired_velocity_of(_capped(max_speed_mps=0.3), pose)
+    # Scaled as a whole (heading rate included) to 0.3 m/s.
+    assert np.hypot(*u_d[:2]) == pytest.approx(0.3, rel=1e-9)
+    np.testing.assert_allclose(u_d, u_raw * 0.3 / np.hypot(*u_raw[:2]), rtol=1e-9)
+    # Below the limit it is left alone.
+    u_d, _ = _desired_velocity_of(_capped(max_speed_mps=2.0), pose)
+    assert np.hypot(*u_raw[:2]) < 2.0
+    np.testing.assert_allclose(u_d, u_raw, rtol=1e-9)
+
+
+def test_wheel_speed_cap_caps_the_fastest_wheel_of_the_desired_velocity():
+    pose = np.array([1.0, -1.0, 0.0])
+    _, u_raw = _desired_velocity_of(_capped(), pose)
+    no_load = YoubotParameters().motor_no_load_speed_radps
+    wheels = MODEL.H @ u_raw / YoubotParameters().wheel_radius_m
+    fraction = 0.5 * np.abs(wheels).max() / no_load  # half of what u_raw asks
+    u_d, _ = _desired_velocity_of(_capped(max_wheel_speed_fraction=fraction), pose)
+    # u_d scaled down until the fastest wheel turns at the cap exactly.
+    fastest = np.abs(MODEL.H @ u_d / YoubotParameters().wheel_radius_m).max()
+    assert fastest == pytest.approx(fraction * no_load, rel=1e-9)
+    np.testing.assert_allclose(u_d, 0.5 * u_raw, rtol=1e-9)
 
 
 def test_bad_gains_and_start_are_clear_errors():
