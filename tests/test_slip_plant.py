@@ -134,6 +134,41 @@ def test_forward_acceleration_saturates_at_mu_g_over_sqrt2():
     assert np.abs(run["body_velocity"][:, 1:]).max() < 1e-9
 
 
+def test_kinetic_friction_below_static_sets_the_sliding_force_not_the_onset():
+    # mu_k = 0.4 < mu_s = 0.6. Rolling, the traction limit is mu_s F_N: the
+    # wheels start to slip at the torque they do with mu_k = mu_s. Slipping,
+    # each wheel's friction force is mu_k F_N, along its roller's normal
+    # (45 degrees off the body axes for all four driven forward): the body
+    # accelerates at 4 mu_k F_N cos 45 / M = mu_k g / sqrt(2), and the
+    # contacts dissipate mu_k F_N sum |slip_i|.
+    ramped = simulate_plant(
+        ramp(FORWARD, 2.0, 2.0), 2.0, dataclasses.replace(P0, mu_kinetic=0.4)
+    )
+    check_friction_bound(ramped)
+    assert slip_onset_time(ramped) == pytest.approx(
+        closed_form_slip_torque(P0), rel=1e-4
+    )
+    run = simulate_plant(
+        torque_profile([0, 1.0], [3 * FORWARD, 3 * FORWARD]),
+        1.0,
+        dataclasses.replace(P, mu_kinetic=0.4),
+        log_period=1e-3,
+    )
+    assert np.all(run["wheel_modes"][1:] == -1)
+    # (The plant scales both limits by its friction margin, 1 - 1e-4.)
+    mu_k_fn = 0.4 * P.normal_force_N * (1 - 1e-4)
+    f = run["contact_forces"][1:]
+    np.testing.assert_allclose(np.hypot(f[:, ::2], f[:, 1::2]), mu_k_fn, rtol=1e-9)
+    later = run.time > 0.1
+    slope = np.polyfit(run.time[later], run["body_velocity"][later, 0], 1)[0]
+    expected = 0.4 * P.gravity_mps2 / math.sqrt(2)
+    assert expected == pytest.approx(2.77, abs=0.005)
+    assert slope == pytest.approx(expected, rel=0.01)
+    rate = -mu_k_fn * np.abs(run["slip_velocities"]).sum(axis=1)
+    integral = np.sum(0.5 * (rate[1:] + rate[:-1]) * np.diff(run.time))
+    assert run.work[2] == pytest.approx(integral, rel=1e-3)
+
+
 @pytest.mark.parametrize("direction, axis", [(STRAFE_LEFT, 1), (TURN_LEFT, 2)])
 def test_strafe_and_rotation_are_symmetric(direction, axis):
     runs = [
