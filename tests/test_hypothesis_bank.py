@@ -260,3 +260,45 @@ def test_a_single_fault_does_not_grow_into_a_pair_at_its_onset():
     assert row["fault_set"] == "2" and row["status"] == "ok"
     assert row["diagnosis.isolated_wheels"] == "2"
     assert row["diagnosis.isolation_time_s"] < row["fault_time_s"] + 1.0
+
+
+def _growth_of_a_diagonal_pair(duration_s=12.0):
+    """Scenario 2 with wheels 2 and 3 lost at 5 s, the bank in the loop:
+    the (time, fault set) of each change of the isolated set."""
+    from diagrams.closed_loop import simulate_scenario
+    from diagrams.scenario import load_scenario
+
+    scenario = load_scenario("scenario2")
+    scenario.diagnosis = "bank"
+    scenario.duration_s = duration_s
+    scenario.faults.wheels = [2, 3]
+    scenario.control_heading = False  # two wheels left: position only
+    logs = simulate_scenario(scenario).logs
+    state = logs["fault_state"]
+    changed = np.flatnonzero(np.any(np.diff(state, axis=0) != 0, axis=1)) + 1
+    return [(logs.time[k], tuple(np.flatnonzero(state[k]) + 1)) for k in changed]
+
+
+def test_a_single_fault_grows_into_the_pair_once_the_pair_has_led_for_the_hold(
+    monkeypatch,
+):
+    # Wheels 2 and 3 fail together while the robot drives. Wheel 2's loss
+    # shows first and is isolated; the controller then drives on wheels 1,
+    # 3, 4, and wheel 3's loss shows: the pair leads, and once it has led
+    # for growth_hold_s the set grows to {2, 3} (and only grows).
+    (t_one, one), (t_pair, pair) = _growth_of_a_diagonal_pair()
+    assert one == (2,) and pair == (2, 3)
+    assert 5.0 < t_one < 6.0
+    hold = BankConfig().growth_hold_s
+    assert t_pair - t_one >= hold - 1e-9
+    # A longer hold delays the growth by at least the difference: the hold,
+    # not the dynamics alone, times it.
+    import diagrams.builders
+
+    monkeypatch.setattr(
+        diagrams.builders, "BankConfig", lambda: BankConfig(growth_hold_s=hold + 2.0)
+    )
+    (t_one_later, one), (t_pair_later, pair) = _growth_of_a_diagonal_pair()
+    assert one == (2,) and pair == (2, 3)
+    assert t_one_later == pytest.approx(t_one)
+    assert t_pair_later - t_pair >= 2.0 - 0.05
