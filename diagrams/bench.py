@@ -1,6 +1,19 @@
-"""`mecanum-ftc bench`: speed figures of the simulation, printed as JSON."""
+"""`mecanum-ftc bench`: speed figures of the simulation, printed as JSON.
+
+Two units: real-time factors (simulated over wall-clock seconds, with the
+probes that gauge the host at the time), which drift with a shared host and
+differ between machines, and instructions per simulated second counted by
+valgrind's callgrind (`instructions_per_simulated_s`), which do not: the
+same code gives the same counts on any x86-64 machine with this venv, so
+two versions of the code can be compared across sessions and machines.
+"""
 
 import json
+import os
+import re
+import shutil
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -170,6 +183,84 @@ def drake_probe_s(steps: int = 10_000, repeats: int = 3) -> float:
     return round(min(drake_probe(steps)[0] for _ in range(repeats)), 3)
 
 
+#: Short and long simulated durations [s] per workload of the instruction
+#: count; the plant's are whole periods of the slip demonstration's torque
+#: profile (4 s).
+INSTRUCTION_DURATIONS = {
+    "closed_loop": (1.0, 6.0),
+    "plant": (4.0, 8.0),
+}
+
+#: What the instruction count says when it cannot run.
+NO_VALGRIND = "valgrind is not installed (Debian: apt-get install valgrind)"
+
+
+def run_workload(name: str, duration_s: float) -> None:
+    """One workload of the instruction count (in the child process under
+    callgrind): the plant alone (`bench_plant`) or scenario 1's closed loop
+    as `mecanum-ftc simulate` runs it, for `duration_s` simulated seconds."""
+    if name == "plant":
+        bench_plant(duration_s, repeats=1)
+        return
+    from diagrams.closed_loop import simulate_scenario
+    from diagrams.scenario import load_scenario
+
+    scenario = load_scenario("scenario1")
+    scenario.duration_s = duration_s
+    simulate_scenario(scenario)
+
+
+def count_instructions(name: str, duration_s: float) -> int:
+    """Instructions callgrind counts for one child run of a workload (one
+    thread for OpenBLAS, a fixed hash seed)."""
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1", PYTHONHASHSEED="0")
+    command = [
+        "valgrind",
+        "--tool=callgrind",
+        "--callgrind-out-file=/dev/null",
+        sys.executable,
+        "-m",
+        "diagrams.bench",
+        "--workload",
+        name,
+        repr(duration_s),
+    ]
+    done = subprocess.run(command, env=env, capture_output=True, text=True)
+    match = re.search(r"Collected\s*:\s*(\d+)", done.stderr)
+    if done.returncode != 0 or match is None:
+        tail = "\n".join(done.stderr.splitlines()[-5:])
+        raise RuntimeError(f"callgrind run of {name} ({duration_s} s) failed:\n{tail}")
+    return int(match.group(1))
+
+
+def instructions_per_simulated_s(workloads=tuple(INSTRUCTION_DURATIONS), echo=None):
+    """Per workload, million instructions per simulated second: each runs
+    twice in a child process under callgrind, for a short and a long
+    duration (the same set-up and imports both times), and the difference
+    of the counts over the difference of the durations is the figure.
+    Under callgrind a workload runs about 50x slower. The camera loop is
+    left out: its counts are not repeatable (the renderer's and OpenCV's
+    threads; a 1 s run counted more than a 2 s one). Without valgrind:
+    {"unavailable": NO_VALGRIND}. `echo` (a callable) gets each workload's
+    figures as they come."""
+    if shutil.which("valgrind") is None:
+        return {"unavailable": NO_VALGRIND}
+    figures = {}
+    for name in workloads:
+        short, long = INSTRUCTION_DURATIONS[name]
+        counts = [count_instructions(name, d) for d in (short, long)]
+        figures[name] = {
+            "million_instructions_per_simulated_s": round(
+                (counts[1] - counts[0]) / (long - short) / 1e6, 1
+            ),
+            "durations_s": [short, long],
+            "instructions": counts,
+        }
+        if echo is not None:
+            echo({name: figures[name]})
+    return figures
+
+
 def run_bench(duration_s: float = 20.0, repeats: int = 3) -> dict:
     from vision.camera_loop import benchmark_camera
     from vision.scene import CameraConfig
@@ -197,12 +288,19 @@ def run_bench(duration_s: float = 20.0, repeats: int = 3) -> dict:
         "python_probe_s": python_probe_s(),
         "drake_probe_s": drake_probe_s(),
     }
-    return {
+    probes = {
         name: {"before": probes_before[name], "after": probes_after[name]}
         for name in probes_before
-    } | figures
+    }
+    return probes | figures | {"instructions": instructions_per_simulated_s()}
 
 
 def main(args) -> int:
     print(json.dumps(run_bench(args.duration, args.repeats), indent=2))
     return 0
+
+
+if __name__ == "__main__":  # a workload of `count_instructions`
+    if len(sys.argv) != 4 or sys.argv[1] != "--workload":
+        sys.exit("usage: python -m diagrams.bench --workload NAME DURATION_S")
+    run_workload(sys.argv[2], float(sys.argv[3]))

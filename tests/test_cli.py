@@ -872,6 +872,61 @@ def test_the_instruction_count_script_names_its_workloads(capsys):
     assert "must be one of closed_loop, plant" in error
 
 
+def test_instructions_per_simulated_second_are_the_slope_of_two_counts(monkeypatch):
+    # The set-up's count drops out of the difference: with counts
+    # 5e9 + 2e8 d for a run of d simulated seconds the figure is 200 M/s.
+    from diagrams import bench
+
+    monkeypatch.setattr(bench.shutil, "which", lambda name: "/usr/bin/" + name)
+    counted = []
+
+    def count(name, duration_s):
+        counted.append((name, duration_s))
+        return int(5e9 + 2e8 * duration_s)
+
+    monkeypatch.setattr(bench, "count_instructions", count)
+    figures = bench.instructions_per_simulated_s()
+    assert set(figures) == {"closed_loop", "plant"}
+    for name, figure in figures.items():
+        assert figure["million_instructions_per_simulated_s"] == 200.0
+        assert [(name, d) for d in figure["durations_s"]] == [
+            c for c in counted if c[0] == name
+        ]
+        short, long = figure["durations_s"]
+        assert long > short
+
+
+def test_without_valgrind_bench_says_so_and_the_script_fails_clearly(
+    monkeypatch, capsys
+):
+    from diagrams import bench
+
+    monkeypatch.setattr(bench.shutil, "which", lambda name: None)
+    assert bench.instructions_per_simulated_s() == {
+        "unavailable": "valgrind is not installed (Debian: apt-get install valgrind)"
+    }
+    spec = importlib.util.spec_from_file_location(
+        "count_instructions", os.path.join(ROOT, "scripts", "count_instructions.py")
+    )
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    with pytest.raises(SystemExit) as exit_:
+        script.main(["plant"])
+    assert exit_.value.code == 2
+    assert "valgrind is not installed" in capsys.readouterr().err
+
+
+def test_the_instruction_count_workload_runs_as_its_child_process():
+    # What callgrind runs, without callgrind: a short plant workload.
+    done = subprocess.run(
+        [sys.executable, "-m", "diagrams.bench", "--workload", "plant", "0.2"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+
+
 def test_the_drake_probe_takes_its_fixed_rk3_steps():
     from diagrams.bench import drake_probe
 
