@@ -711,11 +711,15 @@ def test_a_second_ctrl_c_quits_at_once_and_writes_nothing(tmp_path):
 
 @pytest.mark.parametrize("workers", ["1", "2"])
 def test_ctrl_c_stops_diagnose_and_writes_the_runs_done(tmp_path, workers):
+    # 44 matrix runs and 200 fault-free ones: over ten seconds on a machine
+    # five times this one's speed, so the Ctrl-C after two runs surely
+    # lands before the last one.
     out = tmp_path / "d"
     command = Command(
-        ["diagnose", "--strategy", "tables", "--workers", workers, "--out", str(out)]
+        ["diagnose", "--strategy", "tables", "--false-alarm-runs", "200"]
+        + ["--workers", workers, "--out", str(out)]
     )
-    command.wait_for_progress(r"\| (\d+)/44 ", 2)
+    command.wait_for_progress(r"\| (\d+)/244 ", 2)
     # To the whole group, as a terminal sends it: the workers of the local
     # cluster must not die of it, the command cancels the rest.
     command.interrupt(group=True)
@@ -726,18 +730,19 @@ def test_ctrl_c_stops_diagnose_and_writes_the_runs_done(tmp_path, workers):
     report = json.loads((out / "diagnosis.json").read_text())
     assert report["interrupted"] is True
     runs = report["tables"]["runs"]
-    assert 2 <= len(runs) < 44
+    done = len(runs) + len(report.get("false_alarm_runs", []))
+    assert 2 <= done < 244 and len(runs) >= 1
     assert report["tables"]["summary"]["runs"] == len(runs)
     assert (out / "tables.md").exists()
     assert os.listdir(tmp_path) == ["d"]
 
 
 def test_ctrl_c_cancels_the_fault_cases_not_finished(tmp_path):
+    # The 12 single faults of the three kinds (a scenario 1 run each): the
+    # Ctrl-C after the first surely lands before the last.
     out = tmp_path / "m"
-    command = Command(
-        ["fault-matrix", "--kinds", "loss", "--no-pairs", "--out", str(out)]
-    )
-    command.wait_for_progress(r"single_(\d)_loss +yes", 1)  # a row: a case ended
+    command = Command(["fault-matrix", "--no-pairs", "--out", str(out)])
+    command.wait_for_progress(r"single_(\d)_\w+ +yes", 1)  # a row: a case ended
     command.interrupt(group=True)
     status, _ = command.finish()
     assert status == 130, command.stderr[-2000:]
@@ -745,7 +750,7 @@ def test_ctrl_c_cancels_the_fault_cases_not_finished(tmp_path):
     assert "Traceback" not in command.stderr
     report = json.loads((out / "fault_matrix.json").read_text())
     assert report["interrupted"] is True
-    assert 1 <= len(report["cases"]) < 4
+    assert 1 <= len(report["cases"]) < 12
     assert sorted(os.listdir(out / "cases")) == sorted(report["cases"])
 
 
