@@ -549,9 +549,10 @@ def test_a_failure_while_writing_keeps_the_old_folder(
 #: A test seam for the Ctrl-C tests, loaded by the command's interpreter as
 #: its sitecustomize (from the folder that MECANUM_TEST_HOLD names): the
 #: simulation holds after its STEPS-th integrator step (touching "stepping")
-#: until the SIGINT handler has raised the stop request, and the result
-#: folder is held before it is written (touching "writing") until a second
-#: SIGINT: the signals arrive where the test means them on any machine.
+#: until the SIGINT handler has raised the stop request, and the writing of
+#: the result is held once its temporary folder exists (touching "writing")
+#: until a second SIGINT: the signals arrive where the test means them on
+#: any machine.
 HOLD_HOOK = """
 import contextlib, os, pathlib, time
 import diagrams.interrupt, diagrams.output
@@ -573,11 +574,11 @@ def _held_stop(self):
 
 @contextlib.contextmanager
 def _held_output_directory(*args, **kwargs):
-    (HOLD / "writing").touch()
-    deadline = time.monotonic() + 120.0
-    while time.monotonic() < deadline:
-        time.sleep(0.01)
-    with _output_directory(*args, **kwargs) as tmp:
+    with _output_directory(*args, **kwargs) as tmp:  # its temporary folder made
+        (HOLD / "writing").touch()
+        deadline = time.monotonic() + 120.0
+        while time.monotonic() < deadline:
+            time.sleep(0.01)
         yield tmp
 
 diagrams.interrupt.StopRequest.__call__ = _held_stop
@@ -699,6 +700,8 @@ def test_a_second_ctrl_c_quits_at_once_and_writes_nothing(tmp_path):
     # The first Ctrl-C stopped the simulation: it is about to write.
     wait_for_file(hold / "writing", command)
     assert "interrupted: stopping at the current time" in command.stderr
+    writing = [p for p in os.listdir(tmp_path) if p != "hold"]
+    assert len(writing) == 1 and not os.path.exists(out)  # its temporary folder
     command.interrupt()
     status, _ = command.finish(60.0)
     assert status == 130, command.stderr[-2000:]
