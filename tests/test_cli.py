@@ -4,8 +4,10 @@ what was simulated, a quiet --quiet, --version, help on every option and
 the live Meshcat view."""
 
 import argparse
+import contextlib
 import hashlib
 import importlib.util
+import io
 import json
 import os
 import re
@@ -461,7 +463,7 @@ def test_a_bad_input_is_one_line_exit_2_and_changes_nothing(
     assert out == ""
 
 
-def test_the_table_covers_the_cases_of_the_issue():
+def test_the_table_covers_the_bad_input_cases():
     assert len(BAD_INPUTS) >= 20
     ids = {case[0] for case in BAD_INPUTS}
     assert {"yaml-syntax", "string-for-number", "duration-inf"} <= ids
@@ -544,14 +546,72 @@ def test_a_failure_while_writing_keeps_the_old_folder(
 
 
 # ------------------------------------------------------------- interrupts
+#: A test seam for the Ctrl-C tests, loaded by the command's interpreter as
+#: its sitecustomize (from the folder that MECANUM_TEST_HOLD names): the
+#: simulation holds after its STEPS-th integrator step (touching "stepping")
+#: until the SIGINT handler has raised the stop request, and the writing of
+#: the result is held once its temporary folder exists (touching "writing")
+#: until a second SIGINT: the signals arrive where the test means them on
+#: any machine.
+HOLD_HOOK = """
+import contextlib, os, pathlib, time
+import diagrams.interrupt, diagrams.output
+
+HOLD = pathlib.Path(os.environ["MECANUM_TEST_HOLD"])
+STEPS = 400  # integrator steps: a few simulated seconds of scenario1
+_read = diagrams.interrupt.StopRequest.__call__
+_output_directory = diagrams.output.output_directory
+_calls = [0]
+
+def _held_stop(self):
+    _calls[0] += 1
+    if _calls[0] == STEPS:
+        (HOLD / "stepping").touch()
+        deadline = time.monotonic() + 120.0
+        while not _read(self) and time.monotonic() < deadline:
+            time.sleep(0.01)
+    return _read(self)
+
+@contextlib.contextmanager
+def _held_output_directory(*args, **kwargs):
+    with _output_directory(*args, **kwargs) as tmp:  # its temporary folder made
+        (HOLD / "writing").touch()
+        deadline = time.monotonic() + 120.0
+        while time.monotonic() < deadline:
+            time.sleep(0.01)
+        yield tmp
+
+diagrams.interrupt.StopRequest.__call__ = _held_stop
+if os.path.exists(HOLD / "hold_writing"):
+    diagrams.output.output_directory = _held_output_directory
+"""
+
+
+def wait_for_file(path, command, timeout=120.0):
+    """Waits until the command's hook touched `path`."""
+    deadline = time.monotonic() + timeout
+    while not path.exists():
+        assert command.process.poll() is None, command.stderr[-2000:]
+        assert time.monotonic() < deadline, command.stderr[-2000:]
+        time.sleep(0.01)
+
+
 class Command:
     """The command as a user starts it (its own process group, progress
     shown); a thread collects its stderr as it comes."""
 
-    def __init__(self, args, cwd=ROOT):
+    def __init__(self, args, cwd=ROOT, hold=None):
+        env = None
+        if hold is not None:
+            env = dict(os.environ, MECANUM_TEST_HOLD=str(hold))
+            path = [str(hold), ROOT, os.environ.get("PYTHONPATH", "")]
+            env["PYTHONPATH"] = os.pathsep.join(p for p in path if p)
+            (hold / "sitecustomize.py").write_text(HOLD_HOOK)
+        self.hold = hold
         self.process = subprocess.Popen(
             [sys.executable, "-m", "diagrams", *args],
             cwd=cwd,
+            env=env,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
@@ -599,9 +659,10 @@ class Command:
 
 
 def test_ctrl_c_stops_the_simulation_and_writes_what_exists(tmp_path):
-    out = tmp_path / "s1"
-    command = Command(["simulate", "scenario1", "--out", str(out)])
-    seen = command.wait_for_progress(r"([\d.]+)/60\.00 sim s", 2.0)
+    out, hold = tmp_path / "s1", tmp_path / "hold"
+    hold.mkdir()
+    command = Command(["simulate", "scenario1", "--out", str(out)], hold=hold)
+    wait_for_file(hold / "stepping", command)  # held at its 400th step
     command.interrupt()
     status, stdout = command.finish()
     assert status == 130, command.stderr[-2000:]
@@ -609,7 +670,11 @@ def test_ctrl_c_stops_the_simulation_and_writes_what_exists(tmp_path):
     assert "Traceback" not in command.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] is True
-    assert seen <= summary["sim_time_s"] < 60.0
+    # Stopped where it was held, short of the end; the progress bar (two
+    # decimals) never showed more than the time reached.
+    assert 0.0 < summary["sim_time_s"] < 60.0
+    seen = [float(v) for v in re.findall(r"([\d.]+)/60\.00 sim s", command.stderr)]
+    assert seen and seen[-1] <= summary["sim_time_s"] + 0.005
     assert json.loads(stdout)["interrupted"] is True
     # The logs cover the simulated time: from 0 to the time reached, every
     # log period, nothing missing.
@@ -621,14 +686,22 @@ def test_ctrl_c_stops_the_simulation_and_writes_what_exists(tmp_path):
     assert logs["pose"].shape[0] == logs.time.size
     for name in ("workspace.png", "pose.png", "replay.html", "scenario.yaml"):
         assert (out / name).exists(), name
-    assert os.listdir(tmp_path) == ["s1"]
+    assert sorted(os.listdir(tmp_path)) == ["hold", "s1"]
 
 
 def test_a_second_ctrl_c_quits_at_once_and_writes_nothing(tmp_path):
-    command = Command(["simulate", "scenario1", "--out", str(tmp_path / "s1")])
-    command.wait_for_progress(r"([\d.]+)/60\.00 sim s", 1.0)
+    hold = tmp_path / "hold"
+    hold.mkdir()
+    (hold / "hold_writing").touch()
+    out = tmp_path / "s1"
+    command = Command(["simulate", "scenario1", "--out", str(out)], hold=hold)
+    wait_for_file(hold / "stepping", command)
     command.interrupt()
-    time.sleep(0.2)
+    # The first Ctrl-C stopped the simulation: it is about to write.
+    wait_for_file(hold / "writing", command)
+    assert "interrupted: stopping at the current time" in command.stderr
+    writing = [p for p in os.listdir(tmp_path) if p != "hold"]
+    assert len(writing) == 1 and not os.path.exists(out)  # its temporary folder
     command.interrupt()
     status, _ = command.finish(60.0)
     assert status == 130, command.stderr[-2000:]
@@ -636,16 +709,20 @@ def test_a_second_ctrl_c_quits_at_once_and_writes_nothing(tmp_path):
         "mecanum-ftc simulate: interrupted; nothing written\n"
     )
     assert "Traceback" not in command.stderr
-    assert os.listdir(tmp_path) == []
+    assert os.listdir(tmp_path) == ["hold"]
 
 
 @pytest.mark.parametrize("workers", ["1", "2"])
 def test_ctrl_c_stops_diagnose_and_writes_the_runs_done(tmp_path, workers):
+    # 44 matrix runs and 200 fault-free ones: over ten seconds on a machine
+    # five times this one's speed, so the Ctrl-C after two runs surely
+    # lands before the last one.
     out = tmp_path / "d"
     command = Command(
-        ["diagnose", "--strategy", "tables", "--workers", workers, "--out", str(out)]
+        ["diagnose", "--strategy", "tables", "--false-alarm-runs", "200"]
+        + ["--workers", workers, "--out", str(out)]
     )
-    command.wait_for_progress(r"\| (\d+)/44 ", 2)
+    command.wait_for_progress(r"\| (\d+)/244 ", 2)
     # To the whole group, as a terminal sends it: the workers of the local
     # cluster must not die of it, the command cancels the rest.
     command.interrupt(group=True)
@@ -656,18 +733,19 @@ def test_ctrl_c_stops_diagnose_and_writes_the_runs_done(tmp_path, workers):
     report = json.loads((out / "diagnosis.json").read_text())
     assert report["interrupted"] is True
     runs = report["tables"]["runs"]
-    assert 2 <= len(runs) < 44
+    done = len(runs) + len(report.get("false_alarm_runs", []))
+    assert 2 <= done < 244 and len(runs) >= 1
     assert report["tables"]["summary"]["runs"] == len(runs)
     assert (out / "tables.md").exists()
     assert os.listdir(tmp_path) == ["d"]
 
 
 def test_ctrl_c_cancels_the_fault_cases_not_finished(tmp_path):
+    # The 12 single faults of the three kinds (a scenario 1 run each): the
+    # Ctrl-C after the first surely lands before the last.
     out = tmp_path / "m"
-    command = Command(
-        ["fault-matrix", "--kinds", "loss", "--no-pairs", "--out", str(out)]
-    )
-    command.wait_for_progress(r"single_(\d)_loss +yes", 1)  # a row: a case ended
+    command = Command(["fault-matrix", "--no-pairs", "--out", str(out)])
+    command.wait_for_progress(r"single_(\d)_\w+ +yes", 1)  # a row: a case ended
     command.interrupt(group=True)
     status, _ = command.finish()
     assert status == 130, command.stderr[-2000:]
@@ -675,18 +753,20 @@ def test_ctrl_c_cancels_the_fault_cases_not_finished(tmp_path):
     assert "Traceback" not in command.stderr
     report = json.loads((out / "fault_matrix.json").read_text())
     assert report["interrupted"] is True
-    assert 1 <= len(report["cases"]) < 4
+    assert 1 <= len(report["cases"]) < 12
     assert sorted(os.listdir(out / "cases")) == sorted(report["cases"])
 
 
-def test_diagnose_gives_the_same_report_on_workers_and_in_process(tmp_path):
-    reports = {}
-    for workers in ("1", "2"):
-        out = tmp_path / workers
-        args = ["diagnose", "--strategy", "bank", "--false-alarm-runs", "3"]
-        assert main([*args, "--workers", workers, "--quiet", "--out", str(out)]) == 0
-        reports[workers] = (out / "diagnosis.json").read_text()
-    assert reports["1"] == reports["2"]
+def test_diagnose_gives_the_same_report_on_workers_and_in_process(
+    tmp_path, diagnosis_report
+):
+    in_process, _ = diagnosis_report  # --workers 1
+    out = tmp_path / "2"
+    args = ["diagnose", "--false-alarm-runs", "1", "--workers", "2", "--quiet"]
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert main([*args, "--out", str(out)]) == 0
+    on_workers = (out / "diagnosis.json").read_text()
+    assert on_workers == (in_process / "diagnosis.json").read_text()
 
 
 def test_a_stopped_run_ends_its_logs_at_the_time_reached():
@@ -800,10 +880,74 @@ def test_the_instruction_count_script_names_its_workloads(capsys):
     assert "must be one of closed_loop, plant" in error
 
 
-def test_the_drake_probe_times_its_steps():
-    from diagrams.bench import drake_probe_s
+def test_instructions_per_simulated_second_are_the_slope_of_two_counts(monkeypatch):
+    # The set-up's count drops out of the difference: with counts
+    # 5e9 + 2e8 d for a run of d simulated seconds the figure is 200 M/s.
+    from diagrams import bench
 
-    assert 0.0 < drake_probe_s(steps=20, repeats=1) < 5.0
+    monkeypatch.setattr(bench.shutil, "which", lambda name: "/usr/bin/" + name)
+    counted = []
+
+    def count(name, duration_s):
+        counted.append((name, duration_s))
+        return int(5e9 + 2e8 * duration_s)
+
+    monkeypatch.setattr(bench, "count_instructions", count)
+    figures = bench.instructions_per_simulated_s()
+    assert set(figures) == {"closed_loop", "plant"}
+    for name, figure in figures.items():
+        assert figure["million_instructions_per_simulated_s"] == 200.0
+        assert [(name, d) for d in figure["durations_s"]] == [
+            c for c in counted if c[0] == name
+        ]
+        short, long = figure["durations_s"]
+        assert long > short
+
+
+def test_without_valgrind_bench_says_so_and_the_script_fails_clearly(
+    monkeypatch, capsys
+):
+    from diagrams import bench
+
+    monkeypatch.setattr(bench.shutil, "which", lambda name: None)
+    assert bench.instructions_per_simulated_s() == {
+        "unavailable": "valgrind is not installed (Debian: apt-get install valgrind)"
+    }
+    spec = importlib.util.spec_from_file_location(
+        "count_instructions", os.path.join(ROOT, "scripts", "count_instructions.py")
+    )
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    with pytest.raises(SystemExit) as exit_:
+        script.main(["plant"])
+    assert exit_.value.code == 2
+    assert "valgrind is not installed" in capsys.readouterr().err
+
+
+def test_the_instruction_count_workload_runs_as_its_child_process():
+    # What callgrind runs, without callgrind: a short plant workload.
+    done = subprocess.run(
+        [sys.executable, "-m", "diagrams.bench", "--workload", "plant", "0.2"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+
+
+def test_the_drake_probe_takes_its_fixed_rk3_steps():
+    from diagrams.bench import drake_probe
+
+    wall_s, simulator = drake_probe(steps=5)
+    assert wall_s >= 0.0  # its value is the host's: `bench` reports it
+    integrator = simulator.get_integrator()
+    assert integrator.get_num_steps_taken() == 5
+    assert simulator.get_context().get_time() == pytest.approx(5 * 0.005)
+    # x' = 200 (1 - x) from x = 0 in fixed steps h = 5 ms: the error 1 - x
+    # shrinks by RK3's amplification 1 + z + z^2/2 + z^3/6 = 1/3 at
+    # z = -200 h = -1 each step, exactly.
+    x = simulator.get_context().get_continuous_state_vector().CopyToVector()
+    np.testing.assert_allclose(1.0 - x, np.full(4, 3.0**-5), rtol=1e-12)
 
 
 def test_the_live_view_moves_the_robot_of_the_replay_scene():
