@@ -84,11 +84,16 @@ class MecanumSlipPlant(LeafSystem):
       (the actuators cannot deliver more). NaN or inf raises ValueError.
       The torque of a locked wheel has no effect.
     - ``wheel_locked`` (4, optional): 1 where the wheel's rotor is stuck.
-      When an entry rises above 0.5 (a witness finds the instant) the wheel
-      locks for good: its speed drops to zero (an inelastic impulse on the
-      wheel and its rollers, :meth:`MecanumModel.lock_projection`), the
-      constraint phi_dot_i = 0 holds from then on, and its contact rolls or
-      slides with the same roll/slip modes and witnesses as any other.
+      The input is read as every step starts (a per-step event); when an
+      entry is above 0.5 there the wheel locks for good: its speed drops to
+      zero (an inelastic impulse on the wheel and its rollers,
+      :meth:`MecanumModel.lock_projection`), the constraint phi_dot_i = 0
+      holds from then on, and its contact rolls or slides with the same
+      roll/slip modes and witnesses as any other. The input is a step in
+      time, so its source must end a step where it rises: the
+      WheelFaultInjector's fault is a timed event, and the wheel locks at
+      exactly that instant (a witness could not isolate it: the step ends
+      at the rise, where every bisected part of the step sees no lock).
     - ``pose`` (3): x [m], y [m], theta [rad] of the body frame in the world.
     - ``body_velocity`` (3): ux, uy [m/s], w [rad/s] in the body frame.
     - ``wheel_speeds`` (4, rad/s), ``wheel_angles`` (4, rad).
@@ -269,19 +274,12 @@ class MecanumSlipPlant(LeafSystem):
             ]
             for sigma in (SLIP_NEGATIVE, SLIP_POSITIVE)
         }
-        # The wheels not yet locked share one witness too (0.5 - their
-        # largest lock input, > 0 at every step's start).
-        self._lock_witness_of_wheels = {
-            wheels: self.MakeWitnessFunction(
-                f"wheels {', '.join(str(i + 1) for i in wheels)}: a rotor locks",
-                WitnessFunctionDirection.kPositiveThenNonPositive,
-                self._lock_margin(wheels),
-                UnrestrictedUpdateEvent(self._on_mode_event),
-            )
-            for wheels in wheel_sets
-        }
-        # The active witnesses of each mode (with and without the lock
-        # input connected), listed once (the simulator asks at every step).
+        # A rotor locks at a step of the wheel_locked input, not at a zero
+        # of a smooth function: its source ends a step there (a timed
+        # event), and the lock is carried out as the next step starts.
+        self.DeclarePerStepUnrestrictedUpdateEvent(self._on_step)
+        # The active witnesses of each mode, listed once (the simulator asks
+        # at every step).
         self._witnesses_of_mode = {}
         self._contact_witnesses_of_mode = {}
 
@@ -395,10 +393,10 @@ class MecanumSlipPlant(LeafSystem):
 
     # ------------------------------------------------------------ witnesses
     def DoGetWitnessFunctions(self, context):
-        key = (self._mode_dynamics(context).index, self._locked_port.HasValue(context))
-        witnesses = self._witnesses_of_mode.get(key)
+        index = int(context.get_discrete_state_vector().GetAtIndex(_MODE_INDEX))
+        witnesses = self._witnesses_of_mode.get(index)
         if witnesses is None:
-            mode = self.model.mode_by_index(key[0])
+            mode = self.model.mode_by_index(index)
             rolling = tuple(i for i, m in enumerate(mode.modes) if m == ROLL)
             witnesses = [self._roll_witness_of_wheels[rolling]] if rolling else []
             witnesses += [
@@ -406,12 +404,7 @@ class MecanumSlipPlant(LeafSystem):
                 for i, m in enumerate(mode.modes)
                 if m != ROLL
             ]
-            unlocked = tuple(
-                i for i in range(NUM_WHEELS) if i not in mode.locked_wheels
-            )
-            if key[1] and unlocked:
-                witnesses.append(self._lock_witness_of_wheels[unlocked])
-            self._witnesses_of_mode[key] = witnesses
+            self._witnesses_of_mode[index] = witnesses
         return witnesses
 
     def smooth_witness_values(self, context) -> tuple[int, list[float]]:
@@ -457,11 +450,6 @@ class MecanumSlipPlant(LeafSystem):
 
         return smallest
 
-    def _lock_margin(self, wheels):
-        """The unlocked wheels' witness: 0.5 - their largest lock input."""
-        port, wheels = self._locked_port, list(wheels)
-        return lambda context: 0.5 - float(port.Eval(context)[wheels].max())
-
     def _witness_value(self, i, m):
         """The witness function's value: wheel i's contact witness in mode
         m at the context's (cached) solution."""
@@ -471,6 +459,16 @@ class MecanumSlipPlant(LeafSystem):
     # ------------------------------------------------------------ events
     def _initialize(self, context, state):
         self._switch_modes(context, state, count=False)
+        return EventStatus.Succeeded()
+
+    def _on_step(self, context, state):
+        """Locks the wheels whose rotor the input reports stuck and the mode
+        does not hold yet (at every step's start; nothing to do at almost
+        all of them)."""
+        held = self._mode_dynamics(context).lock_bits
+        if not self._commanded_locks(context) & ~held:
+            return EventStatus.DidNothing()
+        self._switch_modes(context, state, count=True)
         return EventStatus.Succeeded()
 
     def _on_mode_event(self, context, event, state):
