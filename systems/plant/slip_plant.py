@@ -410,8 +410,7 @@ class MecanumSlipPlant(LeafSystem):
     def smooth_witness_values(self, context) -> tuple[int, list[float]]:
         """The active contact witnesses at `context` (the rolling wheels'
         friction margins and the slipping wheels' signed slips, wheel by
-        wheel; the rotor-lock witnesses, steps of an input, excluded),
-        keyed by the wheel mode: values of one key form a smooth function
+        wheel), keyed by the wheel mode: values of one key form a smooth function
         of time between mode changes (see
         :class:`diagrams.simulation.WitnessLookahead`)."""
         index = int(context.get_discrete_state_vector().GetAtIndex(_MODE_INDEX))
