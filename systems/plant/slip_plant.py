@@ -54,6 +54,11 @@ _SLIP = slice(NUM_STATES + 8, NUM_STATES + 12)
 _SOLUTION_SIZE = NUM_STATES + 12
 
 
+#: What the per-step lock check returns at almost every step (Drake then
+#: leaves the state as it is).
+_DID_NOTHING = EventStatus.DidNothing()
+
+
 class ZenoError(RuntimeError):
     """Raised when mode switches pile up faster than the configured bound."""
 
@@ -464,9 +469,12 @@ class MecanumSlipPlant(LeafSystem):
         """Locks the wheels whose rotor the input reports stuck and the mode
         does not hold yet (at every step's start; nothing to do at almost
         all of them)."""
+        port = self._locked_port
+        if not port.HasValue(context):
+            return _DID_NOTHING
         held = self._mode_dynamics(context).lock_bits
-        if not self._commanded_locks(context) & ~held:
-            return EventStatus.DidNothing()
+        if not lock_bits(port.Eval(context)) & ~held:
+            return _DID_NOTHING
         self._switch_modes(context, state, count=True)
         return EventStatus.Succeeded()
 
