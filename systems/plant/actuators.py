@@ -89,6 +89,9 @@ class WheelFaultInjector(LeafSystem):
         output.SetFromVector(self._in.Eval(context) * share)
 
     def _calc_locked(self, context, output):
+        # From the fault time on, that instant included: the step that the
+        # fault event ends is followed by the plant's per-step lock check at
+        # exactly the fault time, which must see the lock.
         on = context.get_time() >= self._time
         output.SetFromVector(self._locked if on else np.zeros(4))
 
