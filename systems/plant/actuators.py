@@ -194,6 +194,13 @@ class WheelFaultInjector(LeafSystem):
         output.SetFromVector(self._in.Eval(context) * share)
 
     def _calc_locked(self, context, output):
+        # From the strike on, that instant included: the step that the
+        # fault event ends is followed by the plant's per-step lock check at
+        # exactly the fault time, which must see the lock. A strike timed by
+        # progress is set by a discrete update, which Drake handles after
+        # the plant's unrestricted one at the same instant: the plant holds
+        # the rotor from the next step's start, at most one controller
+        # period later (the wheel gets no torque in between).
         if self._progress is None:
             on = context.get_time() >= self._time
         else:
