@@ -5,7 +5,8 @@ Sample i depends only on (study seed, i): `sample_scenario(study, i)` draws
 it from `numpy.random.default_rng([seed, i])`, so any run can be re-run
 alone (`mecanum-ftc study FILE --sample i`).
 
-Every number is drawn from a `Real` (fixed, uniform, normal or choice).
+Every number is drawn from a `Real` (fixed, uniform, normal or choice); a
+`Real` in the file replaces the default's, whichever form either has.
 A drawn start or goal that is infeasible (outside the free space, or closer
 to each other than `min_start_goal_distance_m`) is drawn again, at most
 `max_tries` times.
@@ -35,6 +36,8 @@ from systems.model.validation import check, load_yaml_typed
 STUDY_DIR = importlib.resources.files("diagrams") / "studies"
 
 DIAGNOSIS_SOURCES = ("oracle", "bank")
+#: The forms of a `Real`.
+REAL_FORMS = ("fixed", "uniform", "normal", "choice")
 
 
 @dataclasses.dataclass
@@ -53,11 +56,7 @@ class Real:
     choice: list[float] | None = None
 
     def validate(self, name: str) -> "Real":
-        forms = [
-            f
-            for f in ("fixed", "uniform", "normal", "choice")
-            if getattr(self, f) is not None
-        ]
+        forms = [f for f in REAL_FORMS if getattr(self, f) is not None]
         if len(forms) != 1:
             raise ValueError(
                 f"{name}: give exactly one of fixed, uniform, normal, choice; "
@@ -303,10 +302,34 @@ def load_study(path) -> tuple[StudyConfig, ScenarioConfig]:
     and its base scenario."""
     path = find_config_file(path, STUDY_DIR, "study")
     study = load_yaml_typed(StudyConfig, filename=path)
+    from pydrake.common.yaml import yaml_load_data
+
+    with open(path, encoding="utf-8") as f:
+        _forms_from_file(study, yaml_load_data(f.read()))
     study.validate(path)
     base = study.base
     beside = os.path.join(os.path.dirname(os.path.abspath(path)), base)
     return study, load_scenario(beside if os.path.exists(beside) else base)
+
+
+def _forms_from_file(value, tree):
+    """A `Real` the file gives replaces its default, form and all: YAML
+    loading merges the file's keys into the default (``effectiveness:
+    {uniform: ...}`` over ``fixed: 0.5`` would hold both), so each form the
+    file's mapping does not name is cleared. Walks `value` (the loaded
+    study) along `tree` (the file's YAML data)."""
+    if isinstance(value, Real):
+        if isinstance(tree, dict) and set(tree) & set(REAL_FORMS):
+            for form in REAL_FORMS:
+                if form not in tree:
+                    setattr(value, form, None)
+    elif dataclasses.is_dataclass(value) and isinstance(tree, dict):
+        for key, sub in tree.items():
+            if hasattr(value, key):
+                _forms_from_file(getattr(value, key), sub)
+    elif isinstance(value, list) and isinstance(tree, list):
+        for item, sub in zip(value, tree):
+            _forms_from_file(item, sub)
 
 
 class InfeasibleSample(ValueError):
