@@ -158,9 +158,9 @@ def _diagnosis_config(args):
 def _cmd_diagnose(args) -> int:
     from tqdm import tqdm
 
-    from diagrams.diagnosis import false_alarm_calls, matrix_calls
+    from diagrams.diagnosis import describe_call, false_alarm_calls, matrix_calls
     from diagrams.output import output_directory
-    from diagrams.parallel import cluster_options, run_calls
+    from diagrams.parallel import CallFailed, cluster_options, run_calls
     from diagrams.report import write_diagnosis_report
 
     config = _diagnosis_config(args)
@@ -174,13 +174,24 @@ def _cmd_diagnose(args) -> int:
         tqdm(total=len(calls), desc="diagnose", unit="run", disable=args.quiet) as bar,
     ):
         results = run_calls(calls, progress=bar, stop=stop, **cluster)
+        failed = [
+            {**describe_call(call), "error": result.error}
+            for call, result in zip(calls, results)
+            if isinstance(result, CallFailed)
+        ]
+        results = [None if isinstance(r, CallFailed) else r for r in results]
         runs = {}
         for s in strategies:
             done, results = results[: len(matrices[s])], results[len(matrices[s]) :]
             runs[s] = [run for run in done if run is not None]
         false_alarms = [run for run in results if run is not None]
+        for entry in failed:
+            print(f"failed: {json.dumps(entry)}", file=sys.stderr)
         bar.close()
         if not any(runs.values()):
+            if failed and not stop.requested:
+                print("every diagnosis run failed; nothing written", file=sys.stderr)
+                return 1
             print(
                 "interrupted before the first run ended; nothing written",
                 file=sys.stderr,
@@ -188,10 +199,10 @@ def _cmd_diagnose(args) -> int:
             return EXIT_INTERRUPTED
         with output_directory(args.out, args.overwrite) as tmp:
             summary = write_diagnosis_report(
-                runs, false_alarms, config, tmp, interrupted=stop.requested
+                runs, false_alarms, config, tmp, stop.requested, failed
             )
     print(json.dumps({"out": args.out, **summary}, indent=2))
-    return EXIT_INTERRUPTED if stop.requested else 0
+    return EXIT_INTERRUPTED if stop.requested else (1 if failed else 0)
 
 
 def _cmd_fault_matrix(args) -> int:

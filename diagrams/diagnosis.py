@@ -589,6 +589,17 @@ def false_alarm_calls(
     return calls
 
 
+def describe_call(call) -> dict:
+    """What a call of `matrix_calls` or `false_alarm_calls` runs: strategy,
+    fault set and first direction, or the false-alarm run's seed."""
+    function, args = call
+    if function is run_diagnosis:
+        faulty, direction, _, _, strategy = args
+        return {"strategy": strategy, "faulty": list(faulty), "direction": direction}
+    _, seed, direction = args
+    return {"false_alarm_seed": seed, "direction": direction}
+
+
 def _with_heading(config: DiagnosisConfig, heading: float) -> tuple:
     """The config's start position with `heading` [rad]."""
     return (config.start_pose[0], config.start_pose[1], heading)

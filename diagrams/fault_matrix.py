@@ -198,16 +198,34 @@ def simulate_case(case: Case) -> CaseRun:
     return CaseRun(case.name, run.scenario, run.logs)
 
 
-def run_cases(cases, stop=None, echo=None, **cluster) -> list[CaseRun]:
+@dataclasses.dataclass
+class CaseFailed:
+    """A case whose simulation raised (`diagrams.parallel.CallFailed`)."""
+
+    name: str
+    error: str
+
+
+def run_cases(cases, stop=None, echo=None, **cluster) -> list:
     """Simulates `cases`, each in full, with `diagrams.parallel.run_calls`
     (`cluster`: its workers, scheduler and security; default one process per
-    core) and returns them in order; `echo` (a callable) gets the table's
-    header and then each case's row as it ends. When `stop()` turns true
-    the cases not finished are left out (an incomplete run is not a
-    result)."""
-    from diagrams.parallel import run_calls
+    core) and returns them in order: a CaseRun each, or a CaseFailed for a
+    case whose simulation failed (once: it is not retried). `echo` (a
+    callable) gets the table's header and then each case's row as it ends.
+    When `stop()` turns true the cases not finished are left out (an
+    incomplete run is not a result)."""
+    from diagrams.parallel import CallFailed, run_calls
+
+    def result(k, run):
+        if isinstance(run, CallFailed):
+            return CaseFailed(cases[k].name, run.error)
+        return run
 
     def row(k, run):
+        run = result(k, run)
+        if isinstance(run, CaseFailed):
+            echo(failed_row(run))
+            return
         summary = summarize_scenario(run.scenario, run.logs)
         echo(table_row(run.name, summary, check_case(summary)))
 
@@ -219,7 +237,11 @@ def run_cases(cases, stop=None, echo=None, **cluster) -> list[CaseRun]:
         stop=stop,
         **cluster,
     )
-    return [run for run in runs if run is not None]
+    return [result(k, run) for k, run in enumerate(runs) if run is not None]
+
+
+def failed_row(failed: CaseFailed) -> str:
+    return f"{failed.name:<24} failed: {failed.error}"
 
 
 # ---------------------------------------------------------- writing, report
@@ -231,6 +253,8 @@ class FaultMatrixRecord:
     cases: list[str] = dataclasses.field(default_factory=list)
     #: Ctrl-C stopped the batch before its last case.
     interrupted: bool = False
+    #: The cases whose simulation failed, with the error (not in `cases`).
+    failed: dict[str, str] = dataclasses.field(default_factory=dict)
 
 
 def write_fault_matrix(out_dir, runs, interrupted: bool = False) -> dict:
@@ -239,6 +263,8 @@ def write_fault_matrix(out_dir, runs, interrupted: bool = False) -> dict:
     them. Returns its summary."""
     from diagrams.report import LOGS, SCENARIO
 
+    failed = {r.name: r.error for r in runs if isinstance(r, CaseFailed)}
+    runs = [r for r in runs if not isinstance(r, CaseFailed)]
     for run in runs:
         folder = os.path.join(out_dir, CASES, run.name)
         os.makedirs(folder, exist_ok=True)
@@ -246,7 +272,7 @@ def write_fault_matrix(out_dir, runs, interrupted: bool = False) -> dict:
             os.path.join(folder, SCENARIO), yaml_dump_typed(run.scenario)
         )
         run.logs.save(os.path.join(folder, LOGS))
-    record = FaultMatrixRecord([r.name for r in runs], interrupted)
+    record = FaultMatrixRecord([r.name for r in runs], interrupted, failed)
     write_text_atomically(os.path.join(out_dir, RECORD), yaml_dump_typed(record))
     return report_fault_matrix(out_dir)
 
@@ -288,8 +314,15 @@ def report_fault_matrix(out_dir) -> dict:
         report["cases"][name] = {"passed": passed, "checks": checks, "summary": summary}
         rows.append(table_row(name, summary, checks))
         no_load = summary["motor_no_load_speed_radps"]
+    for name, error in record.failed.items():
+        report["cases"][name] = {"passed": False, "error": error}
+        rows.append(failed_row(CaseFailed(name, error)))
     passed = [name for name, c in report["cases"].items() if c["passed"]]
-    report["passed"] = len(passed) == len(record.cases) and not record.interrupted
+    report["passed"] = (
+        len(passed) == len(record.cases)
+        and not record.failed
+        and not record.interrupted
+    )
     write_json(os.path.join(out_dir, REPORT), report)
     if record.interrupted:
         rows.append("(Ctrl-C stopped the batch after these cases)")
@@ -299,6 +332,6 @@ def report_fault_matrix(out_dir) -> dict:
     return {
         "passed": report["passed"],
         "interrupted": record.interrupted,
-        "cases_passed": f"{len(passed)}/{len(record.cases)}",
+        "cases_passed": f"{len(passed)}/{len(report['cases'])}",
         "cases": {name: c["passed"] for name, c in report["cases"].items()},
     }

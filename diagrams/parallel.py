@@ -2,9 +2,21 @@
 single-threaded process worker per core, listening on 127.0.0.1 only) by
 default, or an existing cluster by its scheduler's address (`dask scheduler`,
 `dask worker`). `study`, `diagnose` and `fault-matrix` take the same options
-for it (`add_cluster_arguments`)."""
+for it (`add_cluster_arguments`).
+
+A call that fails, whatever the failure (Drake's aborts reach Python as
+SystemExit), fails once: the worker catches it and returns a `CallFailed`
+(`run_calls`), so the worker lives on and Dask does not run the call again
+elsewhere. A worker that dies (out of memory, a signal) is replaced, and
+Dask runs its calls again on another, as many times as its
+``distributed.scheduler.allowed-failures`` allows.
+
+The client waits ``distributed.comm.timeouts.connect`` (30 s unless the
+Dask configuration says otherwise, e.g. the environment variable
+``DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT=5s``) for a scheduler."""
 
 import contextlib
+import dataclasses
 import ipaddress
 import os
 import signal
@@ -47,10 +59,24 @@ def cluster_options(args) -> dict:
             f"--scheduler must be tcp://HOST:PORT or "
             f"tls://HOST:PORT; got {args.scheduler!r}"
         )
+    security = _security(args)
+    if args.scheduler is not None:
+        tls = args.scheduler.startswith("tls://")
+        if tls and security is None:
+            security = _security_from_dask_config(args.scheduler)
+        if not tls and security is not None:
+            raise ValueError(
+                f"--scheduler {args.scheduler}: --tls-ca-file, --tls-cert and "
+                "--tls-key are for a tls:// scheduler"
+            )
+    elif security is not None:
+        raise ValueError(
+            "--tls-ca-file, --tls-cert and --tls-key need a tls:// --scheduler"
+        )
     return {
         "workers": args.workers,
         "scheduler": args.scheduler,
-        "security": _security(args),
+        "security": security,
     }
 
 
@@ -71,6 +97,24 @@ def _security(args):
         tls_client_key=args.tls_key,
         require_encryption=True,
     )
+
+
+def _security_from_dask_config(scheduler: str):
+    """The Security of Dask's configuration (``distributed.comm.tls.*``)
+    for a tls:// `scheduler` given without the TLS options; ValueError when
+    it lacks the CA or the client's certificate or key."""
+    from distributed.security import Security
+
+    security = Security()
+    if not (
+        security.tls_ca_file and security.tls_client_cert and security.tls_client_key
+    ):
+        raise ValueError(
+            f"--scheduler {scheduler}: a tls:// scheduler needs --tls-ca-file, "
+            "--tls-cert and --tls-key (or distributed.comm.tls.ca-file, "
+            ".client.cert and .client.key in Dask's configuration)"
+        )
+    return security
 
 
 def _is_loopback(address: str) -> bool:
@@ -118,7 +162,14 @@ def dask_client(
                 "cluster. Prefer tls:// with certificates (see README).",
                 file=sys.stderr,
             )
-        with Client(scheduler, security=security, timeout="30s") as client:
+        try:
+            # timeout None: distributed.comm.timeouts.connect
+            client = Client(scheduler, security=security, timeout=None)
+        except (OSError, TimeoutError) as e:
+            raise ValueError(
+                f"--scheduler {scheduler}: cannot connect: {' '.join(str(e).split())}"
+            ) from e
+        with client:
             yield client
         return
     n = workers or os.cpu_count() or 1
@@ -135,6 +186,33 @@ def dask_client(
         )
     with cluster, Client(cluster) as client:
         yield client
+
+
+def failure_message(error: BaseException) -> str:
+    """One line: the exception's type and message."""
+    return " ".join(f"{type(error).__name__}: {error}".split())
+
+
+@dataclasses.dataclass
+class CallFailed:
+    """What a call that raised returns through `run_calls`: its error as one
+    line, and the traceback."""
+
+    error: str
+    traceback: str = ""
+
+
+def guarded(function, *args):
+    """`function(*args)`, or a `CallFailed` for any exception it raises
+    (SystemExit included), but KeyboardInterrupt, which is the caller's."""
+    try:
+        return function(*args)
+    except KeyboardInterrupt:
+        raise
+    except BaseException as e:
+        import traceback
+
+        return CallFailed(failure_message(e), traceback.format_exc(limit=8))
 
 
 def run_calls(
@@ -155,7 +233,10 @@ def run_calls(
     `progress` (a tqdm bar) is advanced and `on_result(k, result)` called.
     When `stop()` turns true (read between calls in this process, twice a
     second on Dask) the calls not finished are cancelled, and their results
-    are None. A call's exception is raised here."""
+    are None. A call that raises (SystemExit included; KeyboardInterrupt
+    is raised here) gives a `CallFailed` in its place, once: the worker
+    lives on and the call is not run again. A call whose worker died
+    beyond Dask's retries gives a `CallFailed` too."""
     results = [None] * len(calls)
 
     def finished(k, result):
@@ -169,15 +250,19 @@ def run_calls(
         for k, (function, args) in enumerate(calls):
             if stop is not None and stop():
                 break
-            finished(k, function(*args))
+            finished(k, guarded(function, *args))
         return results
     with dask_client(workers, scheduler, security, echo) as client:
         futures = {
-            client.submit(function, *args, pure=False): k
+            client.submit(guarded, function, *args, pure=False): k
             for k, (function, args) in enumerate(calls)
         }
         for future in finished_futures(client, futures, stop):
-            finished(futures[future], future.result())
+            try:
+                result = future.result()
+            except Exception as e:  # lost with its workers (KilledWorker)
+                result = CallFailed(failure_message(e))
+            finished(futures[future], result)
     return results
 
 

@@ -160,9 +160,13 @@ def report_plant(out_dir) -> dict:
 
 
 def report_study(out_dir) -> dict:
-    """study_summary.json and the figures of a study, from its rows."""
+    """study_summary.json and the figures of a study, from its rows (every
+    row on disk, written again as rows.parquet first: a study that did not
+    end has its flushes only)."""
     from diagrams.study.report import write_study_report
+    from diagrams.study.rows import consolidate
 
+    consolidate(out_dir)
     return write_study_report(out_dir)
 
 
@@ -240,13 +244,15 @@ DIAGNOSIS_FILES = {
 
 
 def write_diagnosis_report(
-    strategy_runs, false_alarms, config, out_dir, interrupted: bool = False
+    strategy_runs, false_alarms, config, out_dir, interrupted: bool = False, failed=()
 ) -> dict:
     """What `diagnose` writes: diagnosis.json (every run, per-strategy
     summaries), tables.md and the thesis's residual figures.
     strategy_runs: {strategy: [DiagnosisRun]}. `interrupted`: Ctrl-C ended
     the batch early; what ran is reported (strategies without a run left
-    out, and the figures whose run is missing)."""
+    out, and the figures whose run is missing). `failed`: the runs whose
+    simulation failed (dicts naming the run, with its error), listed as
+    failed_runs and left out of the summaries."""
     strategy_runs = {s: runs for s, runs in strategy_runs.items() if runs}
     if not strategy_runs:
         raise ValueError("no diagnosis run finished: nothing to report")
@@ -254,6 +260,7 @@ def write_diagnosis_report(
     plant = config.plant_robot
     report = {
         "interrupted": interrupted,
+        "failed_runs": list(failed),
         "config": {
             "pose_measurement": "camera" if config.camera.enabled else "noise",
             "noise": vars(config.noise),
@@ -305,5 +312,6 @@ def write_diagnosis_report(
         save_figure(fig, os.path.join(out_dir, name))
     return {
         "interrupted": interrupted,
+        "failed_runs": len(failed),
         **{s: report[s]["summary"] for s in strategy_runs},
     }

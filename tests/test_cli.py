@@ -870,14 +870,14 @@ def test_ctrl_c_stops_a_study_in_this_process_and_resume_finishes_it(tmp_path):
     assert counts["interrupted"] is True
     # The run cut short is no row (not a "timeout" one): every row on disk
     # is a finished run.
-    rows = sorted(os.listdir(out / "rows"))
-    assert 2 <= len(rows) == counts["ok"] + counts["failed"] < 20
     from diagrams.study.runner import read_rows
 
-    assert {row["status"] for row in read_rows(out)} == {"ok"}
+    rows = read_rows(out)
+    assert 2 <= len(rows) == counts["ok"] + counts["failed"] < 20
+    assert {row["status"] for row in rows} == {"ok"}
     status, stdout = Command(
         ["study", "quick", "--workers", "1", "--resume", "--quiet", "--out", str(out)]
     ).finish()
     assert status == 0
     assert json.loads(stdout)["this_execution"]["skipped"] == len(rows)
-    assert len(os.listdir(out / "rows")) == 20
+    assert [row["sample"] for row in read_rows(out)] == list(range(20))

@@ -13,7 +13,7 @@ def add_parser(sub, parents=()):
         "study",
         parents=list(parents),
         help="run a Monte Carlo study (a study YAML or a shipped name: quick, "
-        "robustness) on Dask; one Parquet row per run in DIR/rows, then "
+        "robustness) on Dask; one Parquet row per run in DIR/rows.parquet, then "
         "study_summary.json and figures",
     )
     study.add_argument("study", help="study YAML file or shipped name")
