@@ -31,12 +31,13 @@ import os
 
 from pydrake.common.yaml import yaml_dump_typed
 
-from diagrams.analysis.logs import Logs
+from diagrams.analysis.logs import Logs, run_status
 from diagrams.analysis.scenario import (
     REST_SPEED_MPS,
     REST_YAW_RATE_RADPS,
     summarize_scenario,
 )
+from diagrams.output import LOGS, SCENARIO, SUMMARY, write_json
 from diagrams.scenario import ScenarioConfig, WheelFaultConfig, load_scenario
 from diagrams.viz.figures import FAULT_CASE_FIGURE
 from systems.model.faults import FAULT_KINDS, LOCKED, PARTIAL
@@ -261,8 +262,6 @@ def write_fault_matrix(out_dir, runs, interrupted: bool = False) -> dict:
     """What `fault-matrix` writes into `out_dir` (a fresh folder): the
     record, each case's scenario and logs, then `report_fault_matrix` on
     them. Returns its summary."""
-    from diagrams.report import LOGS, SCENARIO
-
     failed = {r.name: r.error for r in runs if isinstance(r, CaseFailed)}
     runs = [r for r in runs if not isinstance(r, CaseFailed)]
     for run in runs:
@@ -283,7 +282,6 @@ def report_fault_matrix(out_dir) -> dict:
     scenario.yaml and logs.npz alone. Returns the summary: passed (every
     case passed and none is missing), interrupted, the count of cases that
     passed, and per case whether it passed."""
-    from diagrams.report import LOGS, SCENARIO, SUMMARY, run_status, write_json
     from diagrams.viz.figures import fault_case_figure, save_figure
 
     record = load_yaml_typed(FaultMatrixRecord, filename=os.path.join(out_dir, RECORD))

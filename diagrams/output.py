@@ -11,10 +11,33 @@ that writes one (simulate, plant, diagnose, study), in one place.
   is interrupted.
 """
 
+import json
 import os
 import tempfile
 
-from systems.model.files import atomic_path
+import numpy as np
+
+from systems.model.files import atomic_path, write_text_atomically
+
+#: The files of a run's folder that several commands read and write.
+LOGS = "logs.npz"
+SCENARIO = "scenario.yaml"
+PARAMETERS = "parameters.yaml"
+SUMMARY = "summary.json"
+
+
+def write_json(path, data):
+    """`data` as indented JSON (numpy numbers and arrays as lists), written
+    all or nothing."""
+    write_text_atomically(path, json.dumps(data, indent=2, default=_to_builtin) + "\n")
+
+
+def _to_builtin(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"cannot serialize {type(value).__name__}")
 
 
 def check_output_directory(path, overwrite: bool = False, option: str = "--out"):

@@ -13,10 +13,8 @@ any other, up to the time it reached (``sim_time_s``), with
 ``"interrupted": true`` in its summary.
 """
 
-import json
 import os
 
-import numpy as np
 from pydrake.common.yaml import yaml_dump_typed
 
 from diagrams.analysis.diagnosis import (
@@ -25,9 +23,10 @@ from diagrams.analysis.diagnosis import (
     signature_table_markdown,
     summarize,
 )
-from diagrams.analysis.logs import Logs
+from diagrams.analysis.logs import Logs, run_status
 from diagrams.analysis.plant import summarize_plant_run
 from diagrams.analysis.scenario import summarize_scenario
+from diagrams.output import LOGS, PARAMETERS, SCENARIO, SUMMARY, write_json
 from diagrams.scenario import ScenarioConfig, load_scenario
 from diagrams.viz.figures import (
     plant_figures,
@@ -44,10 +43,6 @@ from systems.model.parameters import (
     save_parameters,
 )
 
-LOGS = "logs.npz"
-SCENARIO = "scenario.yaml"
-PARAMETERS = "parameters.yaml"
-SUMMARY = "summary.json"
 REPLAY = "replay.html"
 DIAGNOSIS_JSON = "diagnosis.json"
 TABLES = "tables.md"
@@ -82,24 +77,6 @@ PLANT_FILES = {
     "torque maxima, final pose, energy balance (actuator, damping and slip "
     "work against the kinetic energy change), wall-clock time",
 }
-
-
-def write_json(path, data):
-    write_text_atomically(path, json.dumps(data, indent=2, default=_to_builtin) + "\n")
-
-
-def _to_builtin(value):
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    raise TypeError(f"cannot serialize {type(value).__name__}")
-
-
-def run_status(logs: Logs) -> dict:
-    """{"interrupted": whether Ctrl-C stopped the run before its end (then
-    ``sim_time_s`` is the time it reached)}."""
-    return {"interrupted": bool(logs.records.get("interrupted", False))}
 
 
 # ------------------------------------------------------------- scenario runs

@@ -15,8 +15,8 @@ import sys
 
 from diagrams.analysis.diagnosis import summarize
 from diagrams.diagnosis import DiagnosisConfig, false_alarm_calls, matrix_calls
+from diagrams.output import write_json
 from diagrams.parallel import add_cluster_arguments, cluster_options, run_calls
-from diagrams.report import write_json
 from systems.model.files import write_text_atomically
 from systems.model.parameters import YoubotParameters
 from systems.sensors.pose_sensor import PoseNoiseConfig

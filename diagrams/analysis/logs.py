@@ -228,3 +228,9 @@ class LoggedRun:
 def _scalar(value: np.ndarray):
     """0-d arrays back to Python numbers."""
     return value.item() if value.ndim == 0 else value
+
+
+def run_status(logs: Logs) -> dict:
+    """{"interrupted": whether Ctrl-C stopped the run before its end (then
+    ``sim_time_s`` is the time it reached)}."""
+    return {"interrupted": bool(logs.records.get("interrupted", False))}

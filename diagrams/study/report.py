@@ -8,7 +8,7 @@ import os
 import numpy as np
 from matplotlib.figure import Figure
 
-from diagrams.report import write_json
+from diagrams.output import write_json
 from diagrams.study.runner import read_rows, total_elapsed_s
 
 #: z of a two-sided 95 % interval.
