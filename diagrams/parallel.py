@@ -117,6 +117,42 @@ def _security_from_dask_config(scheduler: str):
     return security
 
 
+def _check_scheduler(address: str, security=None):
+    """Raises OSError or TimeoutError unless a Dask scheduler answers at
+    `address` within distributed.comm.timeouts.connect: the connection, its
+    handshake and an identity request each bounded (the Client's own
+    handshake waits for ever on a port that accepts and never speaks)."""
+    import asyncio
+
+    import dask
+    from dask.utils import parse_timedelta
+    from distributed.comm import connect
+
+    timeout = parse_timedelta(dask.config.get("distributed.comm.timeouts.connect"))
+    args = {} if security is None else security.get_connection_args("client")
+
+    async def identity():
+        comm = await connect(address, timeout=timeout, **args)
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            reply = await comm.read()
+        finally:
+            comm.abort()
+        if not (isinstance(reply, dict) and reply.get("type") == "Scheduler"):
+            raise OSError(f"{address} answers, but is no Dask scheduler")
+
+    async def bounded():
+        try:
+            await asyncio.wait_for(identity(), timeout)
+        except TimeoutError:
+            raise TimeoutError(
+                f"no Dask scheduler answered within {timeout:g} s "
+                "(distributed.comm.timeouts.connect)"
+            ) from None
+
+    asyncio.run(bounded())
+
+
 def _is_loopback(address: str) -> bool:
     host = urllib.parse.urlparse(address).hostname or ""
     if host == "localhost":
@@ -163,11 +199,13 @@ def dask_client(
                 file=sys.stderr,
             )
         try:
-            # timeout None: distributed.comm.timeouts.connect
-            client = Client(scheduler, security=security, timeout=None)
+            _check_scheduler(scheduler, security)
+            # No timeout given: distributed.comm.timeouts.connect.
+            client = Client(scheduler, security=security)
         except (OSError, TimeoutError) as e:
             raise ValueError(
-                f"--scheduler {scheduler}: cannot connect: {' '.join(str(e).split())}"
+                f"--scheduler {scheduler}: cannot connect: "
+                f"{failure_message(e) if not str(e) else ' '.join(str(e).split())}"
             ) from e
         with client:
             yield client

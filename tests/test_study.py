@@ -1,7 +1,9 @@
 """Monte Carlo studies: sampling, Dask execution, resume, lost workers, an
 external scheduler, and the report's statistics."""
 
+import contextlib
 import copy
+import json
 import math
 import os
 import signal
@@ -10,7 +12,9 @@ import subprocess
 import sys
 import time
 
+import cloudpickle
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 from pydrake.common.yaml import yaml_dump_typed
 
@@ -236,69 +240,162 @@ def test_quick_study_on_two_workers_then_resume(tmp_path):
     assert len(refused.stderr.strip().splitlines()) == 1
 
 
-def _descendants(pid):
-    out = subprocess.run(
-        ["ps", "-ww", "-eo", "pid=,ppid=,args="], capture_output=True, text=True
-    ).stdout
-    procs = [line.split(None, 2) for line in out.strip().splitlines()]
-    children, frontier = [], {pid}
-    while frontier:
-        nxt = {int(p) for p, pp, _ in procs if int(pp) in frontier}
-        children += [(int(p), a) for p, pp, a in procs if int(p) in nxt]
-        frontier = nxt
-    return children
+@contextlib.contextmanager
+def _cluster(workers=2):
+    """A LocalCluster of the test's own (127.0.0.1) and its client: the
+    test reads the workers' identities and pids through it."""
+    from distributed import Client, LocalCluster
+
+    with (
+        LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+            silence_logs=50,
+        ) as cluster,
+        Client(cluster) as client,
+    ):
+        cloudpickle.register_pickle_by_value(sys.modules[__name__])
+        try:
+            yield cluster, client
+        finally:
+            cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
 
 
-def test_a_killed_worker_costs_only_its_runs(tmp_path):
-    out = tmp_path / "killed"
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "diagrams",
-            "study",
-            "quick",
-            "--out",
-            str(out),
-            "--workers",
-            "2",
-            "--quiet",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    rows_dir = out / "rows"
-    deadline = time.time() + 120
-    while time.time() < deadline and len(runner.completed_samples(out)) < 4:
-        time.sleep(0.2)
-    first = {
-        f: (rows_dir / f).read_bytes()
-        for f in os.listdir(rows_dir)
-        if f.endswith(".parquet")
-    }
-    assert first, "no run finished in time"
-    # LocalCluster's nannies live in the study's process; each worker is a
-    # spawned child of it.
-    workers = [p for p, args in _descendants(proc.pid) if "spawn_main" in args]
-    assert workers, _descendants(proc.pid)
-    os.kill(workers[-1], signal.SIGKILL)
-    stdout, stderr = proc.communicate(timeout=300)
-    assert proc.returncode == 0, stderr
+def _workers(client) -> dict:
+    """{nanny address: (worker address, pid)} of the live workers."""
+    info = client.scheduler_info(n_workers=-1)["workers"]
+    pids = client.run(os.getpid)
+    return {w["nanny"]: (address, pids[address]) for address, w in info.items()}
+
+
+def _patch_simulation(action):
+    """Replaces diagrams.closed_loop.simulate_scenario, in this process or
+    on a worker (client.run), by one that calls `action(scenario, real,
+    kwargs)`."""
+    import diagrams.closed_loop
+
+    real = getattr(diagrams.closed_loop, "_real_simulate_scenario", None)
+    if real is None:
+        real = diagrams.closed_loop._real_simulate_scenario = (
+            diagrams.closed_loop.simulate_scenario
+        )
+
+    def simulate_scenario(scenario, **kwargs):
+        return action(scenario, real, kwargs)
+
+    diagrams.closed_loop.simulate_scenario = simulate_scenario
+
+
+def _abort_sample(names):
+    """An action for `_patch_simulation`: the samples named abort as Drake
+    does, with SystemExit; the others run."""
+
+    def action(scenario, real, kwargs):
+        if scenario.name in names:
+            raise SystemExit("Drake abort (injected by the test)")
+        return real(scenario, **kwargs)
+
+    return action
+
+
+def _kill_once(marker):
+    """An action: the first run that creates `marker` kills its worker
+    (SIGKILL, as the out-of-memory killer does); every other run runs."""
+
+    def action(scenario, real, kwargs):
+        try:
+            os.close(os.open(marker, os.O_CREAT | os.O_EXCL))
+        except FileExistsError:
+            return real(scenario, **kwargs)
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    return action
+
+
+def _quiet(*args, **kwargs):
+    pass
+
+
+def test_a_failing_run_fails_once_and_its_worker_lives_on(tmp_path):
+    study, base = load_study("quick")
+    out = tmp_path / "failing"
+    with _cluster() as (cluster, client):
+        client.run(_patch_simulation, _abort_sample({"quick-00003"}))
+        before = _workers(client)
+        counts = runner.execute(
+            study,
+            base,
+            out,
+            scheduler=cluster.scheduler_address,
+            limit=6,
+            progress=False,
+            echo=_quiet,
+        )
+        after = _workers(client)
+    # The same two worker processes: none died, none was restarted.
+    assert len(before) == 2 and after == before
+    assert counts == {"skipped": 0, "ok": 5, "failed": 1}
     rows = runner.read_rows(out)
-    assert sorted(r["sample"] for r in rows) == list(range(20))
-    for f, data in first.items():  # completed rows are untouched
-        assert (rows_dir / f).read_bytes() == data
+    assert [r["sample"] for r in rows] == list(range(6))
+    failed = [r for r in rows if r["status"] != "ok"]
+    assert [r["sample"] for r in failed] == [3]
+    assert failed[0]["status"] == "failed"
+    assert failed[0]["error"] == "SystemExit: Drake abort (injected by the test)"
+    assert "SystemExit" in failed[0]["traceback"]
+    assert failed[0]["start_x"] is not None  # the drawn sample is kept
 
 
-def _free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def test_a_killed_worker_is_replaced_and_its_run_retried(tmp_path):
+    study, base = load_study("quick")
+    out = tmp_path / "killed"
+    with _cluster() as (cluster, client):
+        client.run(_patch_simulation, _kill_once(str(tmp_path / "killed-one")))
+        before = _workers(client)
+        counts = runner.execute(
+            study,
+            base,
+            out,
+            scheduler=cluster.scheduler_address,
+            limit=8,
+            progress=False,
+            echo=_quiet,
+            flush_rows=1,
+        )
+        client.wait_for_workers(2)
+        after = _workers(client)
+    assert (tmp_path / "killed-one").exists()  # a worker was killed
+    # Its nanny started a new worker process; the other lived on.
+    assert set(after) == set(before)
+    assert sum(after[n] != before[n] for n in before) == 1
+    assert counts == {"skipped": 0, "ok": 8, "failed": 0}
+    rows = runner.read_rows(out)
+    assert [r["sample"] for r in rows] == list(range(8))
+    assert {r["status"] for r in rows} == {"ok"}
+    # Each finished run was flushed once: no file was written again.
+    parts = sorted((out / "rows").glob("part-*.parquet"))
+    samples = [s for p in parts for s in pq.read_table(p)["sample"].to_pylist()]
+    assert sorted(samples) == list(range(8))
+
+
+def _scheduler_address(scheduler_file, process):
+    """The address the scheduler wrote to its file (it picked a free port
+    itself: no port taken by another process between a probe and the
+    start)."""
+    while not scheduler_file.exists():
+        assert process.poll() is None, "the scheduler exited"
+        time.sleep(0.1)
+    while True:
+        try:
+            return json.loads(scheduler_file.read_text())["address"]
+        except (json.JSONDecodeError, KeyError):  # being written
+            time.sleep(0.1)
 
 
 def test_external_scheduler_gives_the_same_rows(tmp_path):
-    port = _free_port()
+    scheduler_file = tmp_path / "scheduler.json"
     scheduler = subprocess.Popen(
         [
             sys.executable,
@@ -307,31 +404,35 @@ def test_external_scheduler_gives_the_same_rows(tmp_path):
             "--host",
             "127.0.0.1",
             "--port",
-            str(port),
+            "0",
+            "--scheduler-file",
+            str(scheduler_file),
             "--no-dashboard",
         ],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
-    workers = [
-        subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "distributed.cli.dask_worker",
-                f"tcp://127.0.0.1:{port}",
-                "--nthreads",
-                "1",
-                "--host",
-                "127.0.0.1",
-                "--no-dashboard",
-            ],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
-        for _ in range(2)
-    ]
+    workers = []
     try:
+        address = _scheduler_address(scheduler_file, scheduler)
+        workers = [
+            subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "distributed.cli.dask_worker",
+                    address,
+                    "--nthreads",
+                    "1",
+                    "--host",
+                    "127.0.0.1",
+                    "--no-dashboard",
+                ],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+            for _ in range(2)
+        ]
         remote = _cli(
             "study",
             "quick",
@@ -340,7 +441,7 @@ def test_external_scheduler_gives_the_same_rows(tmp_path):
             "--limit",
             "6",
             "--scheduler",
-            f"tcp://127.0.0.1:{port}",
+            address,
             "--quiet",
         )
         assert remote.returncode == 0, remote.stderr
@@ -348,7 +449,7 @@ def test_external_scheduler_gives_the_same_rows(tmp_path):
         for p in workers + [scheduler]:
             p.terminate()
         for p in workers + [scheduler]:
-            p.wait(timeout=30)
+            p.wait(timeout=60)
     local = _cli(
         "study",
         "quick",
@@ -383,3 +484,67 @@ def test_model_error_reaches_the_plant_only():
     assert loop.model.params.total_mass_kg == base.robot.total_mass_kg
     row = runner.run_sample(study, base, 0)
     assert row["status"] == "ok", row.get("error")
+
+
+@contextlib.contextmanager
+def _unreachable_scheduler(kind):
+    """A 127.0.0.1 address that is no Dask scheduler, held for the block:
+    "refused", a port bound but not listening (held, so no other process
+    can take it); "silent", a port that accepts and never speaks."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        if kind == "silent":
+            s.listen()
+        yield f"tcp://127.0.0.1:{s.getsockname()[1]}"
+
+
+def _refused_before_writing(out, *args, **env):
+    done = _cli(
+        "study",
+        "quick",
+        "--out",
+        str(out),
+        "--quiet",
+        *args,
+        env={**os.environ, **env},
+        timeout=300,  # a guard: the client used to wait for ever on "silent"
+    )
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1, done.stderr
+    assert not out.exists()  # connect, then write
+    return lines[0]
+
+
+@pytest.mark.parametrize("kind", ["refused", "silent"])
+def test_an_unreachable_scheduler_is_one_line_and_no_folder(tmp_path, kind):
+    with _unreachable_scheduler(kind) as address:
+        line = _refused_before_writing(
+            tmp_path / "out",
+            "--scheduler",
+            address,
+            DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT="2s",
+        )
+    assert line.startswith(f"mecanum-ftc study: error: --scheduler {address}: ")
+    assert "cannot connect" in line
+
+
+def test_a_tls_scheduler_without_its_files_is_one_line_and_no_folder(tmp_path):
+    with _unreachable_scheduler("refused") as address:
+        tls = address.replace("tcp://", "tls://")
+        line = _refused_before_writing(tmp_path / "out", "--scheduler", tls)
+    assert f"--scheduler {tls}: a tls:// scheduler needs --tls-ca-file" in line
+    key = tmp_path / "key.pem"
+    key.write_text("")
+    line = _refused_before_writing(
+        tmp_path / "out",
+        "--scheduler",
+        address,
+        "--tls-ca-file",
+        str(key),
+        "--tls-cert",
+        str(key),
+        "--tls-key",
+        str(key),
+    )
+    assert "are for a tls:// scheduler" in line
