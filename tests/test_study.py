@@ -548,3 +548,185 @@ def test_a_tls_scheduler_without_its_files_is_one_line_and_no_folder(tmp_path):
         str(key),
     )
     assert "are for a tls:// scheduler" in line
+
+
+@pytest.mark.parametrize(
+    "form, value",
+    [
+        ("fixed", 0.6),
+        ("uniform", [0.3, 0.7]),
+        ("normal", [0.5, 0.1]),
+        ("choice", [0.25, 0.75]),
+    ],
+)
+def test_a_study_file_overrides_a_defaulted_number_with_any_form(tmp_path, form, value):
+    # faults.effectiveness defaults to fixed: 0.5; the file's form replaces it.
+    path = tmp_path / "study.yaml"
+    path.write_text(
+        f"name: override\nbase: scenario1\nsamples: 2\n"
+        f"faults:\n  effectiveness: {{{form}: {json.dumps(value)}}}\n"
+        f"robot:\n  mass_factor: {{{form}: {json.dumps(value)}}}\n"
+    )
+    study, _ = load_study(path)
+    assert study.faults.effectiveness == Real(**{form: value})
+    assert study.robot.mass_factor == Real(**{form: value})
+    assert StudyConfig().faults.effectiveness == Real(fixed=0.5)  # untouched
+    # Two forms in the file are still two forms.
+    path.write_text(
+        "faults:\n  effectiveness: {fixed: 0.4, uniform: [0.3, 0.7]}\n"
+        if form != "fixed"
+        else "faults:\n  effectiveness: {fixed: 0.4, choice: [0.3]}\n"
+    )
+    with pytest.raises(ValueError, match="effectiveness: give exactly one"):
+        load_study(path)
+
+
+def test_a_row_key_without_a_column_is_refused():
+    from diagrams.study import rows
+
+    with pytest.raises(ValueError, match="new_figure_s not in the study's columns"):
+        rows.to_table([{"sample": 0, "status": "ok", "new_figure_s": 1.0}])
+
+
+def test_a_run_over_its_wall_time_is_a_timeout_row():
+    study, base = load_study("quick")
+    study.timeout_s = 1e-9
+    row = runner.run_sample(study, base, 0)
+    assert row["status"] == "timeout"
+    assert "by the wall-time limit of 1e-09 s" in row["error"]
+    assert "reached_goal" not in row  # no summary: null in the table
+
+
+def _mixed_outcomes(monkeypatch):
+    """simulate_scenario in this process: sample 1 aborts (SystemExit), the
+    run of sample 2 is stopped at once (a timeout row); the others run."""
+    import diagrams.closed_loop
+
+    real = diagrams.closed_loop.simulate_scenario
+
+    def simulate_scenario(scenario, stop=None, **kwargs):
+        if scenario.name.endswith("-00001"):
+            raise SystemExit("Drake abort (injected by the test)")
+        if scenario.name.endswith("-00002"):
+            stop = lambda: True  # noqa: E731 - out of time at once
+        return real(scenario, stop=stop, **kwargs)
+
+    monkeypatch.setattr(diagrams.closed_loop, "simulate_scenario", simulate_scenario)
+
+
+def test_study_rows_read_as_one_table_by_every_reader(tmp_path, monkeypatch):
+    import dask.dataframe
+    import pandas
+    import pyarrow.dataset
+
+    from diagrams.report import report
+    from diagrams.study import rows as study_rows
+
+    _mixed_outcomes(monkeypatch)
+    study, base = load_study("quick")
+    out = tmp_path / "mixed"
+    counts = runner.execute(
+        study, base, out, workers=1, limit=6, progress=False, echo=_quiet, flush_rows=2
+    )
+    assert counts == {"skipped": 0, "ok": 4, "failed": 2}
+    # Three flushes of two rows, and the consolidated table.
+    assert len(list((out / "rows").glob("part-*.parquet"))) == 3
+    table = pq.read_table(out / "rows.parquet")
+    assert table.schema == study_rows.SCHEMA
+    assert table["status"].to_pylist() == [
+        "ok",
+        "failed",
+        "timeout",
+        "ok",
+        "ok",
+        "ok",
+    ]
+    arrived = table["reached_goal"].to_pylist()
+    assert False in arrived and None in table["time_to_goal_s"].to_pylist()
+    assert table["error"][1].as_py() == "SystemExit: Drake abort (injected by the test)"
+    readers = {
+        "dataset(rows/)": pyarrow.dataset.dataset(out / "rows").to_table(),
+        "read_table(rows.parquet)": table,
+        "read_table(rows/)": pq.read_table(out / "rows"),
+    }
+    for name, t in readers.items():
+        assert sorted(t["sample"].to_pylist()) == list(range(6)), name
+        assert t.schema == study_rows.SCHEMA, name
+    frame = pandas.read_parquet(out / "rows.parquet")
+    assert list(frame["sample"]) == list(range(6))
+    assert list(frame.columns) == study_rows.SCHEMA.names
+    for path in (out / "rows.parquet", out / "rows"):
+        frame = dask.dataframe.read_parquet(str(path)).compute()
+        assert sorted(frame["sample"]) == list(range(6))
+    # `report DIR` from the folder alone: its figures, and counts that
+    # match the rows.
+    summary = report(out)
+    for figure in ("study_success.png", "study_distributions.png", "study_starts.png"):
+        assert (out / figure).stat().st_size > 0
+    assert summary["runs"] == 6
+    assert summary["status"] == {"failed": 1, "ok": 4, "timeout": 1}
+    ok = [r for r in runner.read_rows(out) if r["status"] == "ok"]
+    assert summary["success"]["successes"] == sum(
+        1 for r in ok if r["reached_goal"] and not r["collided"]
+    )
+
+
+def test_resume_reads_the_flushes_of_an_unfinished_study(tmp_path):
+    study, base = load_study("quick")
+    out = tmp_path / "unfinished"
+    runner.execute(study, base, out, workers=1, limit=2, progress=False, echo=_quiet)
+    # As a crash leaves it: flushes in rows/, no rows.parquet.
+    (out / "rows.parquet").unlink()
+    assert runner.completed_samples(out) == {0, 1}
+    counts = runner.execute(
+        study, base, out, workers=1, limit=3, resume=True, progress=False, echo=_quiet
+    )
+    assert counts == {"skipped": 2, "ok": 1, "failed": 0}
+    assert [r["sample"] for r in runner.read_rows(out)] == [0, 1, 2]
+
+
+def test_study_sample_writes_the_run_of_that_row(tmp_path):
+    study, base = load_study("quick")
+    done = _cli("study", "quick", "--sample", "4", "--out", str(tmp_path / "s4"))
+    assert done.returncode == 0, done.stderr
+    printed = json.loads(done.stdout)
+    _, drawn = sample_scenario(study, base, 4)
+    assert printed["sample"] == drawn
+    summary = json.loads((tmp_path / "s4" / "summary.json").read_text())
+    assert summary["scenario"] == "quick-00004"
+    row = runner.run_sample(study, base, 4)
+    assert row["status"] == "ok", row.get("error")
+    flat = {}
+    from diagrams.study.rows import flatten
+
+    flatten("", summary, flat)
+    compared = [k for k in flat if k in row and k not in WALL_TIME]
+    assert len(compared) > 20
+    for key in compared:
+        # The same run; its last bits may differ (the CLI's progress bar
+        # and Ctrl-C handler step with it).
+        value = flat[key]
+        expected = pytest.approx(value, rel=1e-9) if isinstance(value, float) else value
+        assert row[key] == expected, key
+    bad = _cli("study", "quick", "--sample", "20", "--out", str(tmp_path / "s20"))
+    assert bad.returncode == 2 and "--sample must be in 0..19" in bad.stderr
+    assert not (tmp_path / "s20").exists()
+
+
+def test_a_failing_call_of_run_calls_is_a_call_failed():
+    from diagrams.parallel import CallFailed, run_calls
+
+    results = run_calls([(_exit, ("Drake abort",)), (math.sqrt, (4.0,))], workers=1)
+    assert isinstance(results[0], CallFailed)
+    assert results[0].error == "SystemExit: Drake abort"
+    assert results[1] == 2.0
+    with pytest.raises(KeyboardInterrupt):
+        run_calls([(_interrupt, ())], workers=1)
+
+
+def _exit(message):
+    raise SystemExit(message)
+
+
+def _interrupt():
+    raise KeyboardInterrupt
