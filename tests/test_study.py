@@ -730,3 +730,28 @@ def _exit(message):
 
 def _interrupt():
     raise KeyboardInterrupt
+
+
+def test_a_failing_fault_matrix_case_is_recorded_as_failed(tmp_path, monkeypatch):
+    import diagrams.closed_loop
+    from diagrams import fault_matrix
+
+    def abort(scenario, **kwargs):
+        raise SystemExit("Drake abort (injected by the test)")
+
+    monkeypatch.setattr(diagrams.closed_loop, "simulate_scenario", abort)
+    case = fault_matrix.default_cases()[0]
+    lines = []
+    runs = fault_matrix.run_cases([case], echo=lines.append, workers=1)
+    assert runs == [
+        fault_matrix.CaseFailed(
+            case.name, "SystemExit: Drake abort (injected by the test)"
+        )
+    ]
+    assert lines[-1].startswith(case.name) and "failed: SystemExit" in lines[-1]
+    summary = fault_matrix.write_fault_matrix(tmp_path, runs)
+    assert summary["passed"] is False and summary["cases"] == {case.name: False}
+    report = json.loads((tmp_path / fault_matrix.REPORT).read_text())
+    assert report["cases"][case.name]["error"].startswith("SystemExit: Drake abort")
+    # The report is made again from the folder alone.
+    assert fault_matrix.report_fault_matrix(tmp_path) == summary
