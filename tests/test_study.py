@@ -755,3 +755,36 @@ def test_a_failing_fault_matrix_case_is_recorded_as_failed(tmp_path, monkeypatch
     assert report["cases"][case.name]["error"].startswith("SystemExit: Drake abort")
     # The report is made again from the folder alone.
     assert fault_matrix.report_fault_matrix(tmp_path) == summary
+
+
+def test_a_failing_diagnose_run_is_listed_as_failed(tmp_path, monkeypatch, capsys):
+    import diagrams.diagnosis
+    from diagrams.cli import main
+
+    real = diagrams.diagnosis._simulate
+
+    def simulate(config, directions, faulty_wheels, *args):
+        if tuple(faulty_wheels) == (2,) and directions[0] == "1a":
+            raise SystemExit("Drake abort (injected by the test)")
+        return real(config, directions, faulty_wheels, *args)
+
+    monkeypatch.setattr(diagrams.diagnosis, "_simulate", simulate)
+    out = tmp_path / "diagnose"
+    status = main(
+        ["diagnose", "--strategy", "tables", "--workers", "1", "--quiet"]
+        + ["--out", str(out)]
+    )
+    assert status == 1
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["failed_runs"] == 1
+    report = json.loads((out / "diagnosis.json").read_text())
+    assert report["failed_runs"] == [
+        {
+            "strategy": "tables",
+            "faulty": [2],
+            "direction": "1a",
+            "error": "SystemExit: Drake abort (injected by the test)",
+        }
+    ]
+    total = len(diagrams.diagnosis.matrix_calls("tables"))
+    assert len(report["tables"]["runs"]) == total - 1
