@@ -788,3 +788,21 @@ def test_a_failing_diagnose_run_is_listed_as_failed(tmp_path, monkeypatch, capsy
     ]
     total = len(diagrams.diagnosis.matrix_calls("tables"))
     assert len(report["tables"]["runs"]) == total - 1
+
+
+def test_finished_rows_are_flushed_by_count_and_by_time(tmp_path):
+    from diagrams.study import rows as study_rows
+
+    (tmp_path / "rows").mkdir()
+    by_count = runner.RowWriter(tmp_path, flush_rows=2, flush_s=math.inf)
+    for i in range(3):
+        by_count.add({"sample": i, "status": "ok"})
+    assert len(list((tmp_path / "rows").glob("part-*.parquet"))) == 1
+    by_count.flush()
+    # flush_s = 0: every finished row is due at once.
+    by_time = runner.RowWriter(tmp_path, flush_rows=100, flush_s=0.0)
+    by_time.add({"sample": 3, "status": "ok"})
+    parts = sorted((tmp_path / "rows").glob("part-*.parquet"))
+    assert [p.name for p in parts] == [f"part-0000{k}.parquet" for k in range(3)]
+    assert not list((tmp_path / "rows").glob(".*"))  # no temporary file left
+    assert study_rows.read_table(tmp_path)["sample"].to_pylist() == [0, 1, 2, 3]

@@ -47,10 +47,10 @@ def completed_samples(out_dir) -> set[int]:
 def run_sample(study: StudyConfig, base, index: int, stop=None) -> dict:
     """One run (executed on a worker): its drawn parameters, status ("ok",
     "failed" with the error, "timeout", "infeasible"), wall time and every
-    summary figure (`diagrams.study.rows`). Never raises for a failing run,
-    whatever the failure (a SystemExit too), but KeyboardInterrupt. `base` is the base
-    ScenarioConfig or its YAML text (what is sent to workers: Drake's
-    SimulatorConfig inside it does not pickle). `stop()` turning true ends
+    summary figure (`diagrams.study.rows`). Never raises for a failing
+    run, whatever the failure (a SystemExit too), but KeyboardInterrupt.
+    `base` is the base ScenarioConfig or its YAML text (what is sent to
+    workers: Drake's SimulatorConfig inside it does not pickle). `stop()` turning true ends
     the simulation early, as the timeout does (the row is then no result)."""
     from diagrams.scenario import ScenarioConfig
     from diagrams.study.config import InfeasibleSample
