@@ -13,10 +13,8 @@ any other, up to the time it reached (``sim_time_s``), with
 ``"interrupted": true`` in its summary.
 """
 
-import json
 import os
 
-import numpy as np
 from pydrake.common.yaml import yaml_dump_typed
 
 from diagrams.analysis.diagnosis import (
@@ -25,9 +23,10 @@ from diagrams.analysis.diagnosis import (
     signature_table_markdown,
     summarize,
 )
-from diagrams.analysis.logs import Logs
+from diagrams.analysis.logs import Logs, run_status
 from diagrams.analysis.plant import summarize_plant_run
 from diagrams.analysis.scenario import fault_strike_time, summarize_scenario
+from diagrams.output import LOGS, PARAMETERS, SCENARIO, SUMMARY, write_json
 from diagrams.scenario import ScenarioConfig, load_scenario
 from diagrams.viz.figures import (
     plant_figures,
@@ -44,10 +43,6 @@ from systems.model.parameters import (
     save_parameters,
 )
 
-LOGS = "logs.npz"
-SCENARIO = "scenario.yaml"
-PARAMETERS = "parameters.yaml"
-SUMMARY = "summary.json"
 REPLAY = "replay.html"
 DIAGNOSIS_JSON = "diagnosis.json"
 TABLES = "tables.md"
@@ -83,24 +78,6 @@ PLANT_FILES = {
     "torque maxima, final pose, energy balance (actuator, damping and slip "
     "work against the kinetic energy change), wall-clock time",
 }
-
-
-def write_json(path, data):
-    write_text_atomically(path, json.dumps(data, indent=2, default=_to_builtin) + "\n")
-
-
-def _to_builtin(value):
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    raise TypeError(f"cannot serialize {type(value).__name__}")
-
-
-def run_status(logs: Logs) -> dict:
-    """{"interrupted": whether Ctrl-C stopped the run before its end (then
-    ``sim_time_s`` is the time it reached)}."""
-    return {"interrupted": bool(logs.records.get("interrupted", False))}
 
 
 # ------------------------------------------------------------- scenario runs
@@ -161,9 +138,13 @@ def report_plant(out_dir) -> dict:
 
 
 def report_study(out_dir) -> dict:
-    """study_summary.json and the figures of a study, from its rows."""
+    """study_summary.json and the figures of a study, from its rows (every
+    row on disk, written again as rows.parquet first: a study that did not
+    end has its flushes only)."""
     from diagrams.study.report import write_study_report
+    from diagrams.study.rows import consolidate
 
+    consolidate(out_dir)
     return write_study_report(out_dir)
 
 
@@ -241,13 +222,15 @@ DIAGNOSIS_FILES = {
 
 
 def write_diagnosis_report(
-    strategy_runs, false_alarms, config, out_dir, interrupted: bool = False
+    strategy_runs, false_alarms, config, out_dir, interrupted: bool = False, failed=()
 ) -> dict:
     """What `diagnose` writes: diagnosis.json (every run, per-strategy
     summaries), tables.md and the thesis's residual figures.
     strategy_runs: {strategy: [DiagnosisRun]}. `interrupted`: Ctrl-C ended
     the batch early; what ran is reported (strategies without a run left
-    out, and the figures whose run is missing)."""
+    out, and the figures whose run is missing). `failed`: the runs whose
+    simulation failed (dicts naming the run, with its error), listed as
+    failed_runs and left out of the summaries."""
     strategy_runs = {s: runs for s, runs in strategy_runs.items() if runs}
     if not strategy_runs:
         raise ValueError("no diagnosis run finished: nothing to report")
@@ -255,6 +238,7 @@ def write_diagnosis_report(
     plant = config.plant_robot
     report = {
         "interrupted": interrupted,
+        "failed_runs": list(failed),
         "config": {
             "pose_measurement": "camera" if config.camera.enabled else "noise",
             "noise": vars(config.noise),
@@ -306,5 +290,6 @@ def write_diagnosis_report(
         save_figure(fig, os.path.join(out_dir, name))
     return {
         "interrupted": interrupted,
+        "failed_runs": len(failed),
         **{s: report[s]["summary"] for s in strategy_runs},
     }

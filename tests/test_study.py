@@ -1,7 +1,9 @@
 """Monte Carlo studies: sampling, Dask execution, resume, lost workers, an
 external scheduler, and the report's statistics."""
 
+import contextlib
 import copy
+import json
 import math
 import os
 import signal
@@ -10,7 +12,9 @@ import subprocess
 import sys
 import time
 
+import cloudpickle
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 from pydrake.common.yaml import yaml_dump_typed
 
@@ -236,69 +240,162 @@ def test_quick_study_on_two_workers_then_resume(tmp_path):
     assert len(refused.stderr.strip().splitlines()) == 1
 
 
-def _descendants(pid):
-    out = subprocess.run(
-        ["ps", "-ww", "-eo", "pid=,ppid=,args="], capture_output=True, text=True
-    ).stdout
-    procs = [line.split(None, 2) for line in out.strip().splitlines()]
-    children, frontier = [], {pid}
-    while frontier:
-        nxt = {int(p) for p, pp, _ in procs if int(pp) in frontier}
-        children += [(int(p), a) for p, pp, a in procs if int(p) in nxt]
-        frontier = nxt
-    return children
+@contextlib.contextmanager
+def _cluster(workers=2):
+    """A LocalCluster of the test's own (127.0.0.1) and its client: the
+    test reads the workers' identities and pids through it."""
+    from distributed import Client, LocalCluster
+
+    with (
+        LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+            silence_logs=50,
+        ) as cluster,
+        Client(cluster) as client,
+    ):
+        cloudpickle.register_pickle_by_value(sys.modules[__name__])
+        try:
+            yield cluster, client
+        finally:
+            cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
 
 
-def test_a_killed_worker_costs_only_its_runs(tmp_path):
-    out = tmp_path / "killed"
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "diagrams",
-            "study",
-            "quick",
-            "--out",
-            str(out),
-            "--workers",
-            "2",
-            "--quiet",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    rows_dir = out / "rows"
-    deadline = time.time() + 120
-    while time.time() < deadline and len(runner.completed_samples(out)) < 4:
-        time.sleep(0.2)
-    first = {
-        f: (rows_dir / f).read_bytes()
-        for f in os.listdir(rows_dir)
-        if f.endswith(".parquet")
-    }
-    assert first, "no run finished in time"
-    # LocalCluster's nannies live in the study's process; each worker is a
-    # spawned child of it.
-    workers = [p for p, args in _descendants(proc.pid) if "spawn_main" in args]
-    assert workers, _descendants(proc.pid)
-    os.kill(workers[-1], signal.SIGKILL)
-    stdout, stderr = proc.communicate(timeout=300)
-    assert proc.returncode == 0, stderr
+def _workers(client) -> dict:
+    """{nanny address: (worker address, pid)} of the live workers."""
+    info = client.scheduler_info(n_workers=-1)["workers"]
+    pids = client.run(os.getpid)
+    return {w["nanny"]: (address, pids[address]) for address, w in info.items()}
+
+
+def _patch_simulation(action):
+    """Replaces diagrams.closed_loop.simulate_scenario, in this process or
+    on a worker (client.run), by one that calls `action(scenario, real,
+    kwargs)`."""
+    import diagrams.closed_loop
+
+    real = getattr(diagrams.closed_loop, "_real_simulate_scenario", None)
+    if real is None:
+        real = diagrams.closed_loop._real_simulate_scenario = (
+            diagrams.closed_loop.simulate_scenario
+        )
+
+    def simulate_scenario(scenario, **kwargs):
+        return action(scenario, real, kwargs)
+
+    diagrams.closed_loop.simulate_scenario = simulate_scenario
+
+
+def _abort_sample(names):
+    """An action for `_patch_simulation`: the samples named abort as Drake
+    does, with SystemExit; the others run."""
+
+    def action(scenario, real, kwargs):
+        if scenario.name in names:
+            raise SystemExit("Drake abort (injected by the test)")
+        return real(scenario, **kwargs)
+
+    return action
+
+
+def _kill_once(marker):
+    """An action: the first run that creates `marker` kills its worker
+    (SIGKILL, as the out-of-memory killer does); every other run runs."""
+
+    def action(scenario, real, kwargs):
+        try:
+            os.close(os.open(marker, os.O_CREAT | os.O_EXCL))
+        except FileExistsError:
+            return real(scenario, **kwargs)
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    return action
+
+
+def _quiet(*args, **kwargs):
+    pass
+
+
+def test_a_failing_run_fails_once_and_its_worker_lives_on(tmp_path):
+    study, base = load_study("quick")
+    out = tmp_path / "failing"
+    with _cluster() as (cluster, client):
+        client.run(_patch_simulation, _abort_sample({"quick-00003"}))
+        before = _workers(client)
+        counts = runner.execute(
+            study,
+            base,
+            out,
+            scheduler=cluster.scheduler_address,
+            limit=6,
+            progress=False,
+            echo=_quiet,
+        )
+        after = _workers(client)
+    # The same two worker processes: none died, none was restarted.
+    assert len(before) == 2 and after == before
+    assert counts == {"skipped": 0, "ok": 5, "failed": 1}
     rows = runner.read_rows(out)
-    assert sorted(r["sample"] for r in rows) == list(range(20))
-    for f, data in first.items():  # completed rows are untouched
-        assert (rows_dir / f).read_bytes() == data
+    assert [r["sample"] for r in rows] == list(range(6))
+    failed = [r for r in rows if r["status"] != "ok"]
+    assert [r["sample"] for r in failed] == [3]
+    assert failed[0]["status"] == "failed"
+    assert failed[0]["error"] == "SystemExit: Drake abort (injected by the test)"
+    assert "SystemExit" in failed[0]["traceback"]
+    assert failed[0]["start_x"] is not None  # the drawn sample is kept
 
 
-def _free_port():
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def test_a_killed_worker_is_replaced_and_its_run_retried(tmp_path):
+    study, base = load_study("quick")
+    out = tmp_path / "killed"
+    with _cluster() as (cluster, client):
+        client.run(_patch_simulation, _kill_once(str(tmp_path / "killed-one")))
+        before = _workers(client)
+        counts = runner.execute(
+            study,
+            base,
+            out,
+            scheduler=cluster.scheduler_address,
+            limit=8,
+            progress=False,
+            echo=_quiet,
+            flush_rows=1,
+        )
+        client.wait_for_workers(2)
+        after = _workers(client)
+    assert (tmp_path / "killed-one").exists()  # a worker was killed
+    # Its nanny started a new worker process; the other lived on.
+    assert set(after) == set(before)
+    assert sum(after[n] != before[n] for n in before) == 1
+    assert counts == {"skipped": 0, "ok": 8, "failed": 0}
+    rows = runner.read_rows(out)
+    assert [r["sample"] for r in rows] == list(range(8))
+    assert {r["status"] for r in rows} == {"ok"}
+    # Each finished run was flushed once: no file was written again.
+    parts = sorted((out / "rows").glob("part-*.parquet"))
+    samples = [s for p in parts for s in pq.read_table(p)["sample"].to_pylist()]
+    assert sorted(samples) == list(range(8))
+
+
+def _scheduler_address(scheduler_file, process):
+    """The address the scheduler wrote to its file (it picked a free port
+    itself: no port taken by another process between a probe and the
+    start)."""
+    while not scheduler_file.exists():
+        assert process.poll() is None, "the scheduler exited"
+        time.sleep(0.1)
+    while True:
+        try:
+            return json.loads(scheduler_file.read_text())["address"]
+        except (json.JSONDecodeError, KeyError):  # being written
+            time.sleep(0.1)
 
 
 def test_external_scheduler_gives_the_same_rows(tmp_path):
-    port = _free_port()
+    scheduler_file = tmp_path / "scheduler.json"
     scheduler = subprocess.Popen(
         [
             sys.executable,
@@ -307,31 +404,35 @@ def test_external_scheduler_gives_the_same_rows(tmp_path):
             "--host",
             "127.0.0.1",
             "--port",
-            str(port),
+            "0",
+            "--scheduler-file",
+            str(scheduler_file),
             "--no-dashboard",
         ],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
     )
-    workers = [
-        subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "distributed.cli.dask_worker",
-                f"tcp://127.0.0.1:{port}",
-                "--nthreads",
-                "1",
-                "--host",
-                "127.0.0.1",
-                "--no-dashboard",
-            ],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
-        for _ in range(2)
-    ]
+    workers = []
     try:
+        address = _scheduler_address(scheduler_file, scheduler)
+        workers = [
+            subprocess.Popen(
+                [
+                    sys.executable,
+                    "-m",
+                    "distributed.cli.dask_worker",
+                    address,
+                    "--nthreads",
+                    "1",
+                    "--host",
+                    "127.0.0.1",
+                    "--no-dashboard",
+                ],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
+            for _ in range(2)
+        ]
         remote = _cli(
             "study",
             "quick",
@@ -340,7 +441,7 @@ def test_external_scheduler_gives_the_same_rows(tmp_path):
             "--limit",
             "6",
             "--scheduler",
-            f"tcp://127.0.0.1:{port}",
+            address,
             "--quiet",
         )
         assert remote.returncode == 0, remote.stderr
@@ -348,7 +449,7 @@ def test_external_scheduler_gives_the_same_rows(tmp_path):
         for p in workers + [scheduler]:
             p.terminate()
         for p in workers + [scheduler]:
-            p.wait(timeout=30)
+            p.wait(timeout=60)
     local = _cli(
         "study",
         "quick",
@@ -383,3 +484,325 @@ def test_model_error_reaches_the_plant_only():
     assert loop.model.params.total_mass_kg == base.robot.total_mass_kg
     row = runner.run_sample(study, base, 0)
     assert row["status"] == "ok", row.get("error")
+
+
+@contextlib.contextmanager
+def _unreachable_scheduler(kind):
+    """A 127.0.0.1 address that is no Dask scheduler, held for the block:
+    "refused", a port bound but not listening (held, so no other process
+    can take it); "silent", a port that accepts and never speaks."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        if kind == "silent":
+            s.listen()
+        yield f"tcp://127.0.0.1:{s.getsockname()[1]}"
+
+
+def _refused_before_writing(out, *args, **env):
+    done = _cli(
+        "study",
+        "quick",
+        "--out",
+        str(out),
+        "--quiet",
+        *args,
+        env={**os.environ, **env},
+        timeout=300,  # a guard: the client used to wait for ever on "silent"
+    )
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1, done.stderr
+    assert not out.exists()  # connect, then write
+    return lines[0]
+
+
+@pytest.mark.parametrize("kind", ["refused", "silent"])
+def test_an_unreachable_scheduler_is_one_line_and_no_folder(tmp_path, kind):
+    with _unreachable_scheduler(kind) as address:
+        line = _refused_before_writing(
+            tmp_path / "out",
+            "--scheduler",
+            address,
+            DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT="2s",
+        )
+    assert line.startswith(f"mecanum-ftc study: error: --scheduler {address}: ")
+    assert "cannot connect" in line
+
+
+def test_a_tls_scheduler_without_its_files_is_one_line_and_no_folder(tmp_path):
+    with _unreachable_scheduler("refused") as address:
+        tls = address.replace("tcp://", "tls://")
+        line = _refused_before_writing(tmp_path / "out", "--scheduler", tls)
+    assert f"--scheduler {tls}: a tls:// scheduler needs --tls-ca-file" in line
+    key = tmp_path / "key.pem"
+    key.write_text("")
+    line = _refused_before_writing(
+        tmp_path / "out",
+        "--scheduler",
+        address,
+        "--tls-ca-file",
+        str(key),
+        "--tls-cert",
+        str(key),
+        "--tls-key",
+        str(key),
+    )
+    assert "are for a tls:// scheduler" in line
+
+
+@pytest.mark.parametrize(
+    "form, value",
+    [
+        ("fixed", 0.6),
+        ("uniform", [0.3, 0.7]),
+        ("normal", [0.5, 0.1]),
+        ("choice", [0.25, 0.75]),
+    ],
+)
+def test_a_study_file_overrides_a_defaulted_number_with_any_form(tmp_path, form, value):
+    # faults.effectiveness defaults to fixed: 0.5; the file's form replaces it.
+    path = tmp_path / "study.yaml"
+    path.write_text(
+        f"name: override\nbase: scenario1\nsamples: 2\n"
+        f"faults:\n  effectiveness: {{{form}: {json.dumps(value)}}}\n"
+        f"robot:\n  mass_factor: {{{form}: {json.dumps(value)}}}\n"
+    )
+    study, _ = load_study(path)
+    assert study.faults.effectiveness == Real(**{form: value})
+    assert study.robot.mass_factor == Real(**{form: value})
+    assert StudyConfig().faults.effectiveness == Real(fixed=0.5)  # untouched
+    # Two forms in the file are still two forms.
+    path.write_text(
+        "faults:\n  effectiveness: {fixed: 0.4, uniform: [0.3, 0.7]}\n"
+        if form != "fixed"
+        else "faults:\n  effectiveness: {fixed: 0.4, choice: [0.3]}\n"
+    )
+    with pytest.raises(ValueError, match="effectiveness: give exactly one"):
+        load_study(path)
+
+
+def test_a_row_key_without_a_column_is_refused():
+    from diagrams.study import rows
+
+    with pytest.raises(ValueError, match="new_figure_s not in the study's columns"):
+        rows.to_table([{"sample": 0, "status": "ok", "new_figure_s": 1.0}])
+
+
+def test_a_run_over_its_wall_time_is_a_timeout_row():
+    study, base = load_study("quick")
+    study.timeout_s = 1e-9
+    row = runner.run_sample(study, base, 0)
+    assert row["status"] == "timeout"
+    assert "by the wall-time limit of 1e-09 s" in row["error"]
+    assert "reached_goal" not in row  # no summary: null in the table
+
+
+def _mixed_outcomes(monkeypatch):
+    """simulate_scenario in this process: sample 1 aborts (SystemExit), the
+    run of sample 2 is stopped at once (a timeout row); the others run."""
+    import diagrams.closed_loop
+
+    real = diagrams.closed_loop.simulate_scenario
+
+    def simulate_scenario(scenario, stop=None, **kwargs):
+        if scenario.name.endswith("-00001"):
+            raise SystemExit("Drake abort (injected by the test)")
+        if scenario.name.endswith("-00002"):
+            stop = lambda: True  # noqa: E731 - out of time at once
+        return real(scenario, stop=stop, **kwargs)
+
+    monkeypatch.setattr(diagrams.closed_loop, "simulate_scenario", simulate_scenario)
+
+
+def test_study_rows_read_as_one_table_by_every_reader(tmp_path, monkeypatch):
+    import dask.dataframe
+    import pandas
+    import pyarrow.dataset
+
+    from diagrams.report import report
+    from diagrams.study import rows as study_rows
+
+    _mixed_outcomes(monkeypatch)
+    study, base = load_study("quick")
+    out = tmp_path / "mixed"
+    counts = runner.execute(
+        study, base, out, workers=1, limit=6, progress=False, echo=_quiet, flush_rows=2
+    )
+    assert counts == {"skipped": 0, "ok": 4, "failed": 2}
+    # Three flushes of two rows, and the consolidated table.
+    assert len(list((out / "rows").glob("part-*.parquet"))) == 3
+    table = pq.read_table(out / "rows.parquet")
+    assert table.schema == study_rows.SCHEMA
+    assert table["status"].to_pylist() == [
+        "ok",
+        "failed",
+        "timeout",
+        "ok",
+        "ok",
+        "ok",
+    ]
+    arrived = table["reached_goal"].to_pylist()
+    assert False in arrived and None in table["time_to_goal_s"].to_pylist()
+    assert table["error"][1].as_py() == "SystemExit: Drake abort (injected by the test)"
+    readers = {
+        "dataset(rows/)": pyarrow.dataset.dataset(out / "rows").to_table(),
+        "read_table(rows.parquet)": table,
+        "read_table(rows/)": pq.read_table(out / "rows"),
+    }
+    for name, t in readers.items():
+        assert sorted(t["sample"].to_pylist()) == list(range(6)), name
+        assert t.schema == study_rows.SCHEMA, name
+    frame = pandas.read_parquet(out / "rows.parquet")
+    assert list(frame["sample"]) == list(range(6))
+    assert list(frame.columns) == study_rows.SCHEMA.names
+    for path in (out / "rows.parquet", out / "rows"):
+        frame = dask.dataframe.read_parquet(str(path)).compute()
+        assert sorted(frame["sample"]) == list(range(6))
+    # `report DIR` from the folder alone: its figures, and counts that
+    # match the rows.
+    summary = report(out)
+    for figure in ("study_success.png", "study_distributions.png", "study_starts.png"):
+        assert (out / figure).stat().st_size > 0
+    assert summary["runs"] == 6
+    assert summary["status"] == {"failed": 1, "ok": 4, "timeout": 1}
+    ok = [r for r in runner.read_rows(out) if r["status"] == "ok"]
+    assert summary["success"]["successes"] == sum(
+        1 for r in ok if r["reached_goal"] and not r["collided"]
+    )
+
+
+def test_resume_reads_the_flushes_of_an_unfinished_study(tmp_path):
+    study, base = load_study("quick")
+    out = tmp_path / "unfinished"
+    runner.execute(study, base, out, workers=1, limit=2, progress=False, echo=_quiet)
+    # As a crash leaves it: flushes in rows/, no rows.parquet.
+    (out / "rows.parquet").unlink()
+    assert runner.completed_samples(out) == {0, 1}
+    counts = runner.execute(
+        study, base, out, workers=1, limit=3, resume=True, progress=False, echo=_quiet
+    )
+    assert counts == {"skipped": 2, "ok": 1, "failed": 0}
+    assert [r["sample"] for r in runner.read_rows(out)] == [0, 1, 2]
+
+
+def test_study_sample_writes_the_run_of_that_row(tmp_path):
+    study, base = load_study("quick")
+    done = _cli("study", "quick", "--sample", "4", "--out", str(tmp_path / "s4"))
+    assert done.returncode == 0, done.stderr
+    printed = json.loads(done.stdout)
+    _, drawn = sample_scenario(study, base, 4)
+    assert printed["sample"] == drawn
+    summary = json.loads((tmp_path / "s4" / "summary.json").read_text())
+    assert summary["scenario"] == "quick-00004"
+    row = runner.run_sample(study, base, 4)
+    assert row["status"] == "ok", row.get("error")
+    flat = {}
+    from diagrams.study.rows import flatten
+
+    flatten("", summary, flat)
+    compared = [k for k in flat if k in row and k not in WALL_TIME]
+    assert len(compared) > 20
+    for key in compared:
+        # The same run; its last bits may differ (the CLI's progress bar
+        # and Ctrl-C handler step with it).
+        value = flat[key]
+        expected = pytest.approx(value, rel=1e-9) if isinstance(value, float) else value
+        assert row[key] == expected, key
+    bad = _cli("study", "quick", "--sample", "20", "--out", str(tmp_path / "s20"))
+    assert bad.returncode == 2 and "--sample must be in 0..19" in bad.stderr
+    assert not (tmp_path / "s20").exists()
+
+
+def test_a_failing_call_of_run_calls_is_a_call_failed():
+    from diagrams.parallel import CallFailed, run_calls
+
+    results = run_calls([(_exit, ("Drake abort",)), (math.sqrt, (4.0,))], workers=1)
+    assert isinstance(results[0], CallFailed)
+    assert results[0].error == "SystemExit: Drake abort"
+    assert results[1] == 2.0
+    with pytest.raises(KeyboardInterrupt):
+        run_calls([(_interrupt, ())], workers=1)
+
+
+def _exit(message):
+    raise SystemExit(message)
+
+
+def _interrupt():
+    raise KeyboardInterrupt
+
+
+def test_a_failing_fault_matrix_case_is_recorded_as_failed(tmp_path, monkeypatch):
+    import diagrams.closed_loop
+    from diagrams import fault_matrix
+
+    def abort(scenario, **kwargs):
+        raise SystemExit("Drake abort (injected by the test)")
+
+    monkeypatch.setattr(diagrams.closed_loop, "simulate_scenario", abort)
+    case = fault_matrix.default_cases()[0]
+    lines = []
+    runs = fault_matrix.run_cases([case], echo=lines.append, workers=1)
+    assert runs == [
+        fault_matrix.CaseFailed(
+            case.name, "SystemExit: Drake abort (injected by the test)"
+        )
+    ]
+    assert lines[-1].startswith(case.name) and "failed: SystemExit" in lines[-1]
+    summary = fault_matrix.write_fault_matrix(tmp_path, runs)
+    assert summary["passed"] is False and summary["cases"] == {case.name: False}
+    report = json.loads((tmp_path / fault_matrix.REPORT).read_text())
+    assert report["cases"][case.name]["error"].startswith("SystemExit: Drake abort")
+    # The report is made again from the folder alone.
+    assert fault_matrix.report_fault_matrix(tmp_path) == summary
+
+
+def test_a_failing_diagnose_run_is_listed_as_failed(tmp_path, monkeypatch, capsys):
+    import diagrams.diagnosis
+    from diagrams.cli import main
+
+    real = diagrams.diagnosis._simulate
+
+    def simulate(config, directions, faulty_wheels, *args):
+        if tuple(faulty_wheels) == (2,) and directions[0] == "1a":
+            raise SystemExit("Drake abort (injected by the test)")
+        return real(config, directions, faulty_wheels, *args)
+
+    monkeypatch.setattr(diagrams.diagnosis, "_simulate", simulate)
+    out = tmp_path / "diagnose"
+    status = main(
+        ["diagnose", "--strategy", "tables", "--workers", "1", "--quiet"]
+        + ["--out", str(out)]
+    )
+    assert status == 1
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["failed_runs"] == 1
+    report = json.loads((out / "diagnosis.json").read_text())
+    assert report["failed_runs"] == [
+        {
+            "strategy": "tables",
+            "faulty": [2],
+            "direction": "1a",
+            "error": "SystemExit: Drake abort (injected by the test)",
+        }
+    ]
+    total = len(diagrams.diagnosis.matrix_calls("tables"))
+    assert len(report["tables"]["runs"]) == total - 1
+
+
+def test_finished_rows_are_flushed_by_count_and_by_time(tmp_path):
+    from diagrams.study import rows as study_rows
+
+    (tmp_path / "rows").mkdir()
+    by_count = runner.RowWriter(tmp_path, flush_rows=2, flush_s=math.inf)
+    for i in range(3):
+        by_count.add({"sample": i, "status": "ok"})
+    assert len(list((tmp_path / "rows").glob("part-*.parquet"))) == 1
+    by_count.flush()
+    # flush_s = 0: every finished row is due at once.
+    by_time = runner.RowWriter(tmp_path, flush_rows=100, flush_s=0.0)
+    by_time.add({"sample": 3, "status": "ok"})
+    parts = sorted((tmp_path / "rows").glob("part-*.parquet"))
+    assert [p.name for p in parts] == [f"part-0000{k}.parquet" for k in range(3)]
+    assert not list((tmp_path / "rows").glob(".*"))  # no temporary file left
+    assert study_rows.read_table(tmp_path)["sample"].to_pylist() == [0, 1, 2, 3]
