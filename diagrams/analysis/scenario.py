@@ -30,7 +30,8 @@ RUN_END_AND_STRIKE_KEYS = {
     "ended": (
         "str",
         'why the run ended: "duration" (its duration_s), "at_rest" (at the '
-        'goal and at rest for stop_at_rest_s) or "interrupted" (Ctrl-C)',
+        'goal and at rest for stop_at_rest_s) or "interrupted" (Ctrl-C); a '
+        'study row also "timeout" (stopped by its timeout_s of wall time)',
     ),
     "stop_at_rest_s": ("float?", "the scenario's stop_at_rest_s [s]"),
     "faults.time_s": ("float?", "the scenario's faults.time_s [s]"),

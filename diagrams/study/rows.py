@@ -21,6 +21,8 @@ import os
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from diagrams.analysis.scenario import RUN_END_AND_STRIKE_KEYS
+
 ROWS = "rows"
 ROWS_FILE = "rows.parquet"
 
@@ -40,6 +42,7 @@ DRAWN = {
     "fault_set": _S,
     "fault_kind": _S,
     "fault_time_s": _F,
+    "fault_progress": _F,
     "effectiveness": _F,
     "diagnosis": _S,
     "camera": _B,
@@ -85,7 +88,6 @@ SUMMARY = {
     "settle_after_goal_s": _F,
     "faults.wheels": _S,
     "faults.kinds": _S,
-    "faults.time_s": _F,
     "faults.oracle_delay_s": _F,
     "allocation": _S,
     "diagnosis.source": _S,
@@ -98,6 +100,11 @@ SUMMARY = {
     "heading_error_max_rad": _F,
     "marker_detection_rate": _F,
     "camera_frame_ms_median": _F,
+    # How the run ended and when the faults struck, declared with the summary.
+    **{
+        name: {"str": _S, "float?": _F}[kind]
+        for name, (kind, _) in RUN_END_AND_STRIKE_KEYS.items()
+    },
 }
 
 #: The table of every study: the columns above, in that order, all nullable.

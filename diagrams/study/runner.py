@@ -71,7 +71,7 @@ def run_sample(study: StudyConfig, base, index: int, stop=None) -> dict:
     except InfeasibleSample as e:
         row.update(status="infeasible", error=str(e))
     except TimeoutError as e:
-        row.update(status="timeout", error=str(e))
+        row.update(status="timeout", ended="timeout", error=str(e))
     except KeyboardInterrupt:
         raise  # Ctrl-C of a run in this process: the command's to handle
     except BaseException as e:
