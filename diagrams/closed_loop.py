@@ -19,7 +19,11 @@ import time
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder, EventStatus
 
 from diagrams.analysis.logs import LoggedRun, Logs
-from diagrams.analysis.scenario import at_rest, within_goal_tolerance
+from diagrams.analysis.scenario import (
+    STALL_DRIFT_M,
+    at_rest,
+    within_goal_tolerance,
+)
 from diagrams.builders import (
     Actuation,
     add_actuation,
@@ -234,7 +238,7 @@ def simulate_scenario(
     if completed:
         ended = "duration"
     else:
-        ended = "at_rest" if rest is not None and rest.reached else "interrupted"
+        ended = rest.ended if rest is not None and rest.ended else "interrupted"
     injector = loop.actuation.injector
     records = {
         "mode_switches": loop.plant.num_mode_switches(
@@ -252,23 +256,30 @@ def simulate_scenario(
 
 
 class AtRestMonitor:
-    """A Simulator monitor that ends the run once the robot has been within
-    the scenario's goal tolerances and at rest
+    """A Simulator monitor that ends the run once the robot has rested long
+    enough, read from the plant's state after every step: within the
+    scenario's goal tolerances and at rest
     (`diagrams.analysis.scenario.within_goal_tolerance`, `at_rest`) for
-    `scenario.stop_at_rest_s`, read from the plant's state after every
-    step. ``reached`` tells whether it ended the run. (A monitor, not a
-    system: it keeps the time the rest began, and is made anew per
-    simulation.)"""
+    `scenario.stop_at_rest_s` (``ended`` "at_rest"), or at rest outside
+    them, within `STALL_DRIFT_M` of where that rest began, for
+    `scenario.stop_at_stall_s` (``ended`` "stalled"); either hold 0 or
+    unset is off. ``ended`` is None while it has not ended the run. (A
+    monitor, not a system: it keeps where and when the rest began, and is
+    made anew per simulation.)"""
 
     def __init__(self, scenario: ScenarioConfig, plant: MecanumSlipPlant, system):
         self._scenario = scenario
         self._plant = plant
         self._system = system
-        self._hold = scenario.stop_at_rest_s
+        self._holds = {
+            True: scenario.stop_at_rest_s or math.inf,
+            False: scenario.stop_at_stall_s or math.inf,
+        }
         self._pose = MecanumSlipPlant.state_indices["pose"]
         self._velocity = MecanumSlipPlant.state_indices["body_velocity"]
         self._since = math.inf
-        self.reached = False
+        self._where = (math.nan, math.nan, False)
+        self.ended = None
 
     def __call__(self, root_context):
         t = root_context.get_time()
@@ -277,18 +288,25 @@ class AtRestMonitor:
             .get_continuous_state_vector()
             .CopyToVector()
         )
-        if not (
-            at_rest(state[self._velocity])
-            and within_goal_tolerance(self._scenario, state[self._pose])
-        ):
+        if not at_rest(state[self._velocity]):
             self._since = math.inf
             return None
-        self._since = min(self._since, t)
-        if t - self._since < self._hold:
+        pose = state[self._pose]
+        at_goal = bool(within_goal_tolerance(self._scenario, pose))
+        x, y, was_at_goal = self._where
+        if (
+            self._since == math.inf
+            or at_goal != was_at_goal
+            or (not at_goal and math.hypot(pose[0] - x, pose[1] - y) > STALL_DRIFT_M)
+        ):
+            self._since, self._where = t, (pose[0], pose[1], at_goal)
+        hold = self._holds[at_goal]
+        if t - self._since < hold:
             return None
-        self.reached = True
+        self.ended = "at_rest" if at_goal else "stalled"
+        where = "at the goal" if at_goal else "away from the goal"
         return EventStatus.ReachedTermination(
-            self._system, f"at rest at the goal for {self._hold:g} s"
+            self._system, f"at rest {where} for {hold:g} s"
         )
 
 

@@ -212,10 +212,17 @@ class ScenarioConfig:
     #: |omega| < 0.05 rad/s) and has stayed so this long [s]; 0 or unset:
     #: run the whole duration_s.
     stop_at_rest_s: float | None = None
+    #: End the run once the robot has stalled away from its goal: at rest
+    #: (as for stop_at_rest_s) outside the goal tolerances, within
+    #: 1 cm (diagrams.analysis.scenario.STALL_DRIFT_M) of where that rest
+    #: began, for this long [s]; 0 or
+    #: unset: a stalled robot waits out duration_s.
+    stop_at_stall_s: float | None = None
 
     def stops_at_rest(self) -> bool:
-        """Whether the run ends at rest (stop_at_rest_s set and > 0)."""
-        return bool(self.stop_at_rest_s)
+        """Whether the run ends at rest, at the goal (stop_at_rest_s set and
+        > 0) or stalled (stop_at_stall_s set and > 0)."""
+        return bool(self.stop_at_rest_s) or bool(self.stop_at_stall_s)
 
     def validate(self) -> "ScenarioConfig":
         def positive(field, value):
@@ -260,13 +267,12 @@ class ScenarioConfig:
             raise ValueError(
                 f"{self.name}: faults.progress needs a goal apart from the start"
             )
-        if self.stop_at_rest_s is not None and not (
-            math.isfinite(self.stop_at_rest_s) and self.stop_at_rest_s >= 0
-        ):
-            raise ValueError(
-                f"{self.name}: stop_at_rest_s must be >= 0 s (0 or unset: "
-                f"off); got {self.stop_at_rest_s}"
-            )
+        for field in ("stop_at_rest_s", "stop_at_stall_s"):
+            hold = getattr(self, field)
+            if hold is not None and not (math.isfinite(hold) and hold >= 0):
+                raise ValueError(
+                    f"{self.name}: {field} must be >= 0 s (0 or unset: off); got {hold}"
+                )
         for k in self.faults.kinds:
             if k.wheel not in wheels:
                 raise ValueError(

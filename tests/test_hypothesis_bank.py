@@ -261,6 +261,7 @@ def test_a_single_fault_does_not_grow_into_a_pair_at_its_onset():
     study.faults.progress = None
     study.faults.time_s = Real(uniform=[2.0, 20.0])
     study.stop_at_rest_s = None
+    study.stop_at_stall_s = None
     row = run_sample(study, base, 940)
     assert row["fault_set"] == "2" and row["status"] == "ok"
     assert row["diagnosis.isolated_wheels"] == "2"

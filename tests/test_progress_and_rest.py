@@ -12,6 +12,7 @@ from diagrams.analysis.scenario import (
     REST_SPEED_MPS,
     REST_YAW_RATE_RADPS,
     RUN_END_AND_STRIKE_KEYS,
+    STALL_DRIFT_M,
     summarize_scenario,
 )
 from diagrams.closed_loop import simulate_scenario
@@ -231,3 +232,82 @@ def test_the_documented_rest_thresholds_are_the_summarys():
     assert f"< {REST_YAW_RATE_RADPS:g} rad/s" in doc
     readme = docs.README.read_text()
     assert f"< {REST_SPEED_MPS:g} m/s and |omega| < {REST_YAW_RATE_RADPS:g}" in readme
+
+
+def test_a_run_that_stalls_away_from_its_goal_ends_stalled_through_the_same_motion():
+    # A goal tolerance the robot cannot meet: it comes to rest just short of
+    # the goal, which is a stall as far as the run's end is concerned.
+    hold = 1.0
+    unmeetable = {"position_tolerance_m": 1e-9}
+    stalled = simulate_scenario(
+        _rest_scenario(None, stop_at_stall_s=hold, **unmeetable)
+    )
+    summary = summarize_scenario(stalled.scenario, stalled.logs)
+    t, pose = stalled.logs.time, stalled.logs["pose"]
+    assert summary["ended"] == "stalled"
+    assert summary["stop_at_stall_s"] == hold
+    assert t[-1] < stalled.scenario.duration_s
+    assert not stalled.logs.records["interrupted"]
+    v = stalled.logs["body_velocity"]
+    resting = (np.hypot(v[:, 0], v[:, 1]) < REST_SPEED_MPS) & (
+        np.abs(v[:, 2]) < REST_YAW_RATE_RADPS
+    )
+    period = stalled.scenario.controller_config().period_s
+    began = t[~resting][-1]  # the last moving sample
+    assert hold < t[-1] - began <= hold + 2 * period + 1e-9
+    rest = t > began
+    drift = np.hypot(*(pose[rest, :2] - pose[rest][0, :2]).T)
+    assert drift.max() <= STALL_DRIFT_M
+    # Away from the goal by the tolerance's measure, yet a goal at rest
+    # ends the run only through stop_at_rest_s, which is off.
+    assert summary["final_position_error_m"] > 1e-9
+    # The stall hold ends a run the same motion would otherwise wait out.
+    full = simulate_scenario(_rest_scenario(None, **unmeetable))
+    assert summarize_scenario(full.scenario, full.logs)["ended"] == "duration"
+    n = t.size - 1  # the stalled run's last sample is a forced one
+    np.testing.assert_array_equal(full.logs["pose"][:n], pose[:n])
+
+
+def _monitor_verdicts(scenario, samples):
+    """What an AtRestMonitor says at each (t, pose, body velocity) of
+    `samples`, set as a bare plant's state."""
+    from diagrams.closed_loop import AtRestMonitor
+    from systems.plant.slip_plant import MecanumSlipPlant
+
+    plant = MecanumSlipPlant(scenario.robot)
+    context = plant.CreateDefaultContext()
+    monitor = AtRestMonitor(scenario, plant, plant)
+    pose_at = MecanumSlipPlant.state_indices["pose"]
+    velocity_at = MecanumSlipPlant.state_indices["body_velocity"]
+    verdicts = []
+    for t, pose, velocity in samples:
+        state = context.get_mutable_continuous_state_vector().CopyToVector()
+        state[pose_at], state[velocity_at] = pose, velocity
+        context.SetContinuousState(state)
+        context.SetTime(t)
+        status = monitor(context)
+        verdicts.append(None if status is None else monitor.ended)
+    return verdicts
+
+
+def test_a_robot_creeping_slower_than_rest_speed_is_not_stalled_but_one_at_a_standstill_is():
+    sc = _rest_scenario(None, stop_at_stall_s=2.0)
+    far = np.array(sc.goal) + [1.0, 0.0, 0.0]
+    creep = 0.5 * REST_SPEED_MPS  # "at rest" by speed, yet it moves on
+    dt = 0.01
+    times = np.arange(0.0, 10.0, dt)
+    creeping = [(t, far + [creep * t, 0, 0], [creep, 0, 0]) for t in times]
+    # 5 mm/s covers STALL_DRIFT_M in 2 s: the count starts again each time.
+    assert creep * 2.0 >= STALL_DRIFT_M
+    assert set(_monitor_verdicts(sc, creeping)) == {None}
+    still = [(t, far, [0.0, 0.0, 0.0]) for t in times]
+    verdicts = _monitor_verdicts(sc, still)
+    first = verdicts.index("stalled")
+    assert times[first] == pytest.approx(2.0)
+    assert set(verdicts[:first]) == {None}
+    # At the goal the stall hold does not apply, and stop_at_rest_s is off.
+    at_goal = [(t, np.array(sc.goal), [0.0, 0.0, 0.0]) for t in times]
+    assert set(_monitor_verdicts(sc, at_goal)) == {None}
+    sc.stop_at_rest_s = 3.0
+    verdicts = _monitor_verdicts(sc, at_goal)
+    assert times[verdicts.index("at_rest")] == pytest.approx(3.0)

@@ -806,3 +806,25 @@ def test_finished_rows_are_flushed_by_count_and_by_time(tmp_path):
     assert [p.name for p in parts] == [f"part-0000{k}.parquet" for k in range(3)]
     assert not list((tmp_path / "rows").glob(".*"))  # no temporary file left
     assert study_rows.read_table(tmp_path)["sample"].to_pylist() == [0, 1, 2, 3]
+
+
+def test_a_fault_that_never_struck_is_scored_against_a_healthy_base():
+    # A robot that stalled before covering its fault's progress share never
+    # had the fault: healthy is then the right verdict, the drawn set wrong.
+    def row(isolated):
+        return {
+            "status": "ok",
+            "reached_goal": False,
+            "collided": False,
+            "fault_set": "1+4",
+            "fault_kind": "loss",
+            "diagnosis": "bank",
+            "fault_progress": 0.7,
+            "faults.strike_time_s": None,
+            "time_to_goal_s": None,
+            "diagnosis.isolated_wheels": isolated,
+        }
+
+    assert [diagnosis_correct(row(w)) for w in ("", "1,4", "1")] == [True, False, False]
+    struck = {**row("1,4"), "faults.strike_time_s": 3.0}
+    assert diagnosis_correct(struck) is True

@@ -159,7 +159,8 @@ RECORDS = {
     "ended": (
         "str",
         ("scenario",),
-        'why the run ended: "duration", "at_rest" (stop_at_rest_s) or "interrupted"',
+        'why the run ended: "duration", "at_rest" (stop_at_rest_s), "stalled" '
+        '(stop_at_stall_s) or "interrupted"',
     ),
     "fault_strike": (
         "s, m, m",

@@ -22,6 +22,10 @@ from vision.estimator import frame_time_summary
 #: run on it).
 REST_SPEED_MPS = 0.01
 REST_YAW_RATE_RADPS = 0.05
+#: "Stalled": at rest away from the goal without moving further than this
+#: [m] from where the rest began (scenario.stop_at_stall_s ends a run on it;
+#: a robot creeping slower than REST_SPEED_MPS still moves on).
+STALL_DRIFT_M = 0.01
 
 #: The summary keys of the run's end and of the faults' strike, with their
 #: types (a study's rows hold them, the nested ones with dotted names):
@@ -30,10 +34,12 @@ RUN_END_AND_STRIKE_KEYS = {
     "ended": (
         "str",
         'why the run ended: "duration" (its duration_s), "at_rest" (at the '
-        'goal and at rest for stop_at_rest_s) or "interrupted" (Ctrl-C); a '
+        'goal and at rest for stop_at_rest_s), "stalled" (at rest away from '
+        'the goal for stop_at_stall_s) or "interrupted" (Ctrl-C); a '
         'study row also "timeout" (stopped by its timeout_s of wall time)',
     ),
     "stop_at_rest_s": ("float?", "the scenario's stop_at_rest_s [s]"),
+    "stop_at_stall_s": ("float?", "the scenario's stop_at_stall_s [s]"),
     "faults.time_s": ("float?", "the scenario's faults.time_s [s]"),
     "faults.progress": ("float?", "the scenario's faults.progress"),
     "faults.strike_time_s": (
@@ -209,6 +215,7 @@ def summarize_scenario(scenario: ScenarioConfig, logs: Logs) -> dict:
         "sim_time_s": sim_time,
         "ended": run_end(logs),
         "stop_at_rest_s": sc.stop_at_rest_s,
+        "stop_at_stall_s": sc.stop_at_stall_s,
         "wall_time_s": wall_time,
         "realtime_factor": sim_time / wall_time,
         "reached_goal": goal_time is not None,

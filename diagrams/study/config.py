@@ -250,6 +250,10 @@ class StudyConfig:
     #: long [s] (the scenario's stop_at_rest_s); 0 or null: every run lasts
     #: its duration.
     stop_at_rest_s: float | None = 2.0
+    #: Each run ends once the robot has stalled away from its goal (at rest,
+    #: within 1 cm of where it came to rest) this long [s] (the scenario's
+    #: stop_at_stall_s); 0 or null: a stalled run lasts its duration.
+    stop_at_stall_s: float | None = 5.0
     start: PoseDistribution = dataclasses.field(default_factory=PoseDistribution)
     goal: PoseDistribution = dataclasses.field(default_factory=PoseDistribution)
     #: Closest allowed start-goal distance [m] of a drawn pair.
@@ -291,13 +295,14 @@ class StudyConfig:
             ">= 0",
             lambda v: math.isfinite(v) and v >= 0,
         )
-        if self.stop_at_rest_s is not None:
-            check(
-                f"{name}: stop_at_rest_s",
-                self.stop_at_rest_s,
-                ">= 0 s (0 or null: off)",
-                lambda v: math.isfinite(v) and v >= 0,
-            )
+        for field in ("stop_at_rest_s", "stop_at_stall_s"):
+            if getattr(self, field) is not None:
+                check(
+                    f"{name}: {field}",
+                    getattr(self, field),
+                    ">= 0 s (0 or null: off)",
+                    lambda v: math.isfinite(v) and v >= 0,
+                )
         if self.duration_s is not None:
             check(
                 f"{name}: duration_s",
@@ -397,6 +402,7 @@ def sample_scenario(
     if study.duration_s is not None:
         sc.duration_s = study.duration_s
     sc.stop_at_rest_s = study.stop_at_rest_s
+    sc.stop_at_stall_s = study.stop_at_stall_s
     if study.obstacle_layouts is not None:
         layout = int(rng.integers(len(study.obstacle_layouts)))
         sc.workspace.obstacles = copy.deepcopy(study.obstacle_layouts[layout])

@@ -69,15 +69,18 @@ def fault_after_arrival(row) -> bool:
 
 def diagnosis_correct(row) -> bool | None:
     """For a run with a diagnosis in the loop: did it end believing the true
-    fault set (and not inconclusive)? None for oracle runs, failed runs and
-    faults after arrival (`fault_after_arrival`: not observable)."""
+    fault set (and not inconclusive)? The true set is none where the faults
+    never struck (a robot that stalled short of their progress share). None
+    for oracle runs, failed runs and faults after arrival
+    (`fault_after_arrival`: not observable)."""
     if row.get("diagnosis") == "oracle" or row.get("status") != "ok":
         return None
     if fault_after_arrival(row):
         return None
     if row.get("diagnosis.outcome") == "inconclusive":
         return False
-    true = "" if row.get("fault_set") == "none" else row["fault_set"].replace("+", ",")
+    healthy = row.get("fault_set") in (None, "none") or fault_time(row) is None
+    true = "" if healthy else row["fault_set"].replace("+", ",")
     return (row.get("diagnosis.isolated_wheels") or "") == true
 
 
