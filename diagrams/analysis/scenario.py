@@ -215,6 +215,9 @@ def summarize_scenario(scenario: ScenarioConfig, logs: Logs) -> dict:
         "time_to_goal_s": goal_time,
         "final_position_error_m": float(position[-1]),
         "final_heading_error_rad": float(heading[-1]),
+        # Where the robot ended (the study report maps the failed runs').
+        "final_x_m": float(logs["pose"][-1, 0]),
+        "final_y_m": float(logs["pose"][-1, 1]),
         "heading_controlled": sc.control_heading,
         "min_clearance_m": float(clearance.min()),
         "collided": bool(clearance.min() < 0),

@@ -71,6 +71,8 @@ SUMMARY = {
     "time_to_goal_s": _F,
     "final_position_error_m": _F,
     "final_heading_error_rad": _F,
+    "final_x_m": _F,
+    "final_y_m": _F,
     "heading_controlled": _B,
     "min_clearance_m": _F,
     "collided": _B,
