@@ -291,3 +291,96 @@ def test_robustness_bars_stack_to_the_whole_of_the_faulty_runs():
     np.testing.assert_allclose(heights[4:6], [6 / 104, 0.0])
     assert np.isnan(heights[7])  # tables did not run case b
     np.testing.assert_allclose(axes[1].patches[0].get_height(), 3 / 60)
+
+
+def _study_folder(tmp_path):
+    """A folder of the shipped arrival study with hand-made rows (no
+    simulation): per layout k, k + 1 stalled runs (with a final position),
+    one arrived, and for layout 0 also a failed run (no final position);
+    one infeasible row of layout 1 (no start, no goal)."""
+    from pydrake.common.yaml import yaml_dump_typed
+
+    from diagrams.study import rows as study_rows
+    from diagrams.study.config import load_study
+    from diagrams.study.runner import BASE_FILE, STUDY_FILE
+
+    study, base = load_study("arrival")
+    (tmp_path / STUDY_FILE).write_text(yaml_dump_typed(study))
+    (tmp_path / BASE_FILE).write_text(yaml_dump_typed(base))
+    rows = []
+
+    def add(layout, status="ok", reached=False, final=True, placed=True):
+        k = len(rows)
+        row = {"sample": k, "status": status, "obstacle_layout": layout}
+        row["fault_set"] = "none"
+        if placed:
+            row |= {"start_x": -1.0, "start_y": 0.1 * layout, "goal_x": 1.5}
+            row |= {"goal_y": -0.1 * layout}
+        if status == "ok":
+            row |= {"reached_goal": reached, "collided": False}
+            row |= {"final_position_error_m": 0.0 if reached else 1.0}
+            if final:
+                row |= {"final_x_m": 0.5, "final_y_m": 1.0 + 0.05 * k}
+        rows.append(row)
+
+    for layout in range(len(study.obstacle_layouts)):
+        for _ in range(layout + 1):
+            add(layout)
+        add(layout, reached=True)
+    add(0, status="failed", final=False)
+    add(1, status="infeasible", placed=False)
+    study_rows._write_atomically(
+        study_rows.to_table(rows), str(tmp_path / study_rows.ROWS_FILE)
+    )
+    return study, base, rows
+
+
+def test_the_failure_figure_maps_each_layout_and_its_failed_runs(tmp_path):
+    from diagrams.study.report import (
+        outcome,
+        plot_failures,
+        study_world,
+        write_study_report,
+    )
+
+    study, base, rows = _study_folder(tmp_path)
+    summary = write_study_report(tmp_path)
+    assert (tmp_path / "study_failures.png").stat().st_size > 0
+    assert summary["outcomes"]["stalled"] == sum(range(1, 8))
+    # The world comes from the folder's study.yaml and base_scenario.yaml.
+    layouts, workspace, robot_radius = study_world(tmp_path)
+    assert list(layouts.values()) == study.obstacle_layouts
+    assert robot_radius == base.robot.robot_radius_m
+    fig = Figure(figsize=(12, 13), layout="constrained")
+    panels = plot_failures(fig, rows, layouts, workspace, robot_radius)
+    assert len(panels) == len(fig.axes) == len(study.obstacle_layouts)
+    for k, ax in enumerate(panels):
+        circles = {}
+        for p in ax.patches:
+            circles.setdefault(p.get_gid(), []).append((*p.center, p.radius))
+        obstacles = study.obstacle_layouts[k]
+        expected = [(*o.center, o.radius) for o in obstacles]
+        np.testing.assert_allclose(circles["obstacle"], expected)
+        inflated = [(x, y, r + robot_radius) for x, y, r in expected]
+        np.testing.assert_allclose(circles["inflated obstacle"], inflated)
+        np.testing.assert_allclose(
+            circles["wall"], [(*workspace.center, workspace.radius)]
+        )
+        np.testing.assert_allclose(
+            circles["inflated wall"],
+            [(*workspace.center, workspace.radius - robot_radius)],
+        )
+        assert ax.get_aspect() == 1.0
+        # One start (o), goal (*) and final position (x) per failed run
+        # drawn with this layout; none of the arrived.
+        mine = [r for r in rows if r["obstacle_layout"] == k]
+        placed = [r for r in mine if outcome(r) != "arrived" and "start_x" in r]
+        markers = [line.get_marker() for line in ax.lines]
+        assert markers.count("o") == markers.count("*") == len(placed)
+        assert markers.count("x") == sum("final_x_m" in r for r in placed)
+        assert ax.get_title().startswith(f"layout {k} ({len(obstacles)} obstacles)")
+    assert "1 failed" in panels[0].get_title()
+    assert "1 infeasible" in panels[1].get_title()
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    # The outcomes drawn, with their counts (infeasible runs have no place).
+    assert labels[:3] == ["stalled (28)", "failed (1)", "start"]

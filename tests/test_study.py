@@ -18,17 +18,23 @@ import pyarrow.parquet as pq
 import pytest
 from pydrake.common.yaml import yaml_dump_typed
 
+from diagrams.study import report as study_report
 from diagrams.study import runner
 from diagrams.study.config import (
     InfeasibleSample,
     Real,
     StudyConfig,
+    layout_scenario,
     load_study,
     sample_scenario,
+    study_layouts,
 )
 from diagrams.study.report import (
+    OUTCOMES,
     Z95,
     diagnosis_correct,
+    outcome,
+    succeeded,
     summarize_study,
     wilson_interval,
 )
@@ -143,6 +149,13 @@ def test_infeasible_sample_is_reported_after_max_tries():
         sample_scenario(study, base, 0)
     row = runner.run_sample(study, base, 0)
     assert row["status"] == "infeasible"
+    # Its other drawn parameters are in the row (the report groups by
+    # them), and no start or goal.
+    assert row["obstacle_layout"] == -1 and row["fault_set"] in (
+        "none",
+        *("+".join(map(str, s)) for s in study.faults.sets),
+    )
+    assert row["draws"] == 7 and "start_x" not in row
 
 
 def test_study_validation_names_the_field():
@@ -190,6 +203,114 @@ def test_summary_counts_and_groups():
     assert s["success"]["successes"] == 1
     assert s["success_by"]["fault_set"]["1"]["n"] == 2
     assert s["success_by"]["fault_set"]["1"]["successes"] == 0
+
+
+#: One hand-made row of each outcome (and the ways to reach some).
+OUTCOME_ROWS = [
+    ("arrived", {"status": "ok", "reached_goal": True, "collided": False}),
+    (
+        "stalled",  # at rest short of the goal
+        {"status": "ok", "reached_goal": False, "collided": False, "ended": "stalled"},
+    ),
+    (
+        "stalled",  # its duration over, not at the goal
+        {"status": "ok", "reached_goal": False, "collided": False, "ended": "duration"},
+    ),
+    ("collided", {"status": "ok", "reached_goal": False, "collided": True}),
+    ("collided", {"status": "ok", "reached_goal": True, "collided": True}),
+    ("failed", {"status": "failed", "error": "SystemExit: Drake abort"}),
+    ("timed_out", {"status": "timeout", "ended": "timeout", "error": "stopped"}),
+    ("infeasible", {"status": "infeasible", "error": "no feasible pair"}),
+]
+
+
+@pytest.mark.parametrize("expected, row", OUTCOME_ROWS)
+def test_each_row_has_one_outcome(expected, row):
+    assert outcome(row) == expected
+    assert succeeded(row) == (expected == "arrived")
+
+
+def test_the_outcomes_cover_every_status_and_refuse_others():
+    assert {e for e, _ in OUTCOME_ROWS} == set(OUTCOMES)
+    with pytest.raises(ValueError, match="study row 3: status 'done' is not one of"):
+        outcome({"sample": 3, "status": "done"})
+
+
+def test_outcome_counts_by_layout_and_fault_set_match_the_rows():
+    rng = np.random.default_rng(5)
+    rows = []
+    for i in range(200):
+        _, row = OUTCOME_ROWS[int(rng.integers(len(OUTCOME_ROWS)))]
+        rows.append(
+            {
+                **row,
+                "sample": i,
+                "obstacle_layout": int(rng.integers(-1, 4)),
+                "fault_set": str(rng.choice(["none", "1", "2+3"])),
+                "final_position_error_m": float(rng.uniform(0.1, 3.0)),
+            }
+        )
+    rows[0].pop("obstacle_layout")  # a row without one (an older infeasible)
+    s = summarize_study(rows)
+    assert s["outcomes"] == {o: sum(outcome(r) == o for r in rows) for o in OUTCOMES}
+    names = {-1: "base", None: "unknown", **{k: str(k) for k in range(4)}}
+    for key, name in (("obstacle_layout", names.get), ("fault_set", str)):
+        by = s["outcomes_by"][key]
+        groups = {name(r.get(key)) for r in rows}
+        assert set(by) == groups
+        for g in groups:
+            mine = [r for r in rows if name(r.get(key)) == g]
+            assert by[g] == {o: sum(outcome(r) == o for r in mine) for o in OUTCOMES}
+    distances = [r["final_position_error_m"] for r in rows if outcome(r) == "stalled"]
+    q = s["stalled_final_distance_m"]
+    assert q["n"] == len(distances) and q["max"] == max(distances)
+    assert q["p50"] == pytest.approx(float(np.median(distances)))
+    assert q["p5"] <= q["p25"] <= q["p50"] <= q["p75"] <= q["p95"] <= q["max"]
+
+
+def test_the_arrival_study_is_fault_free_from_anywhere_in_admissible_layouts():
+    study, base = load_study("arrival")
+    assert study.samples >= 500 and study.duration_s == 60.0
+    assert study.stop_at_rest_s == 2.0 and study.diagnosis == ["oracle"]
+    assert study.faults.sets == [[]]
+    layouts = study_layouts(study, base)
+    assert len(layouts) >= 5 and all(2 <= len(o) <= 5 for o in layouts.values())
+    for k, obstacles in layouts.items():
+        # The scenario's validation (obstacles apart and inside the wall,
+        # passages wider than the robot), and no overlap of the inflated
+        # discs, computed here.
+        layout_scenario(base, obstacles)
+        rr = base.robot.robot_radius_m
+        for i, a in enumerate(obstacles):
+            ca = np.asarray(a.center)
+            assert np.hypot(*ca) + a.radius + rr < base.workspace.radius - rr, k
+            for b in obstacles[i + 1 :]:
+                gap = np.hypot(*(ca - b.center)) - a.radius - b.radius
+                assert gap > 2 * rr, k
+    # Every drawn sample is a valid, fault-free scenario in one of them.
+    seen = set()
+    for i in range(60):
+        sc, drawn = sample_scenario(study, base, i)
+        sc.validate()
+        seen.add(drawn["obstacle_layout"])
+        assert not sc.faults.wheels and drawn["fault_set"] == "none"
+        assert sc.workspace.obstacles == layouts[drawn["obstacle_layout"]]
+    assert seen == set(layouts)
+
+
+def test_an_inadmissible_obstacle_layout_is_refused_on_loading(tmp_path):
+    path = tmp_path / "tight.yaml"
+    path.write_text(
+        "name: tight\nbase: scenario1\nobstacle_layouts:\n"
+        "  - [{center: [-0.6, 1.2], radius: 0.1}]\n"
+        "  - [{center: [0.0, 0.0], radius: 0.3}, {center: [0.9, 0.0], radius: 0.2}]\n"
+    )
+    with pytest.raises(
+        ValueError,
+        match=r"tight.yaml: obstacle_layouts\[1\] is not admissible: "
+        "obstacles 1 and 2 are 0.4 m apart",
+    ):
+        load_study(path)
 
 
 def test_a_fault_after_arrival_is_not_scored_as_a_diagnosis():
@@ -661,7 +782,7 @@ def test_study_rows_read_as_one_table_by_every_reader(tmp_path, monkeypatch):
     # `report DIR` from the folder alone: its figures, and counts that
     # match the rows.
     summary = report(out)
-    for figure in ("study_success.png", "study_distributions.png", "study_starts.png"):
+    for figure in study_report.FIGURES:
         assert (out / figure).stat().st_size > 0
     assert summary["runs"] == 6
     assert summary["status"] == {"failed": 1, "ok": 4, "timeout": 1}

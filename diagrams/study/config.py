@@ -23,6 +23,7 @@ import os
 import numpy as np
 
 from diagrams.scenario import (
+    FaultConfig,
     ObstacleConfig,
     ScenarioConfig,
     WheelFaultConfig,
@@ -339,7 +340,69 @@ def load_study(path) -> tuple[StudyConfig, ScenarioConfig]:
     study.validate(path)
     base = study.base
     beside = os.path.join(os.path.dirname(os.path.abspath(path)), base)
-    return study, load_scenario(beside if os.path.exists(beside) else base)
+    scenario = load_scenario(beside if os.path.exists(beside) else base)
+    check_layouts(study, scenario, path)
+    return study, scenario
+
+
+#: The `obstacle_layout` of a sample drawn without `obstacle_layouts`: the
+#: base scenario's obstacles.
+BASE_LAYOUT = -1
+
+
+def study_layouts(study: StudyConfig, base: ScenarioConfig) -> dict:
+    """The study's obstacle layouts by their `obstacle_layout` number (a
+    sample's drawn column): {k: obstacles} for each of `obstacle_layouts`,
+    or {BASE_LAYOUT: the base scenario's obstacles} without them. Every
+    layout sits in the base scenario's wall."""
+    if study.obstacle_layouts is None:
+        return {BASE_LAYOUT: list(base.workspace.obstacles)}
+    return dict(enumerate(study.obstacle_layouts))
+
+
+def layout_scenario(base: ScenarioConfig, obstacles) -> ScenarioConfig:
+    """The base scenario with `obstacles`, fault-free, started and aimed at
+    the free point farthest from every obstacle and the wall (on a 5 cm
+    grid), validated: ValueError when the layout is not admissible
+    (obstacles outside the wall or overlapping, and, unless the base's
+    workspace.allow_blocked_passages, a gap narrower than the robot)."""
+    sc = copy.deepcopy(base)
+    sc.workspace.obstacles = copy.deepcopy(list(obstacles))
+    sc.faults = FaultConfig()
+    ws, radius = sc.workspace, sc.robot.robot_radius_m
+    cx, cy = ws.center
+    steps = np.arange(-ws.radius, ws.radius + 1e-9, 0.05)
+    best = max(
+        (
+            (_clearance(ws, (cx + x, cy + y), radius), cx + x, cy + y)
+            for x in steps
+            for y in steps
+        ),
+    )
+    if best[0] <= 0:
+        raise ValueError(
+            f"no room for the robot (radius {radius:g} m) between the "
+            "obstacles and the wall"
+        )
+    sc.start = sc.goal = [float(best[1]), float(best[2]), 0.0]
+    return sc.validate()
+
+
+def check_layouts(study: StudyConfig, base: ScenarioConfig, name: str = ""):
+    """ValueError (one line, naming the layout) unless every obstacle
+    layout of the study is admissible in the base scenario
+    (`layout_scenario`)."""
+    if study.obstacle_layouts is None:
+        return
+    for k, obstacles in study_layouts(study, base).items():
+        try:
+            layout_scenario(base, obstacles)
+        except ValueError as e:
+            message = str(e).split(": workspace: ", 1)[-1]
+            raise ValueError(
+                f"{name or study.name}: obstacle_layouts[{k}] is not admissible: "
+                f"{message}"
+            ) from None
 
 
 def _forms_from_file(value, tree):
@@ -363,7 +426,12 @@ def _forms_from_file(value, tree):
 
 
 class InfeasibleSample(ValueError):
-    """No feasible start/goal pair within `max_tries` draws."""
+    """No feasible start/goal pair within `max_tries` draws; `drawn` holds
+    the sample's other drawn parameters (its layout, faults ...)."""
+
+    def __init__(self, message: str, drawn: dict | None = None):
+        super().__init__(message)
+        self.drawn = dict(drawn or {})
 
 
 def _choose(rng, values):
@@ -445,23 +513,8 @@ def sample_scenario(
         )
     if params:
         sc.plant_robot = plant
-    # Start and goal last: a feasible pair needs the sample's obstacles.
-    start, goal, tries = _draw_start_goal(study, base, sc, rng)
-    if start is None:
-        raise InfeasibleSample(
-            f"sample {index}: no feasible start/goal pair in {study.max_tries} "
-            "draws: widen the start/goal distributions or raise max_tries"
-        )
-    sc.start, sc.goal = start, goal
     drawn = {
         "sample": int(index),
-        "start_x": start[0],
-        "start_y": start[1],
-        "start_theta": start[2],
-        "goal_x": goal[0],
-        "goal_y": goal[1],
-        "goal_theta": goal[2],
-        "draws": tries,
         "obstacle_layout": layout,
         "fault_set": "+".join(str(w) for w in wheels) or "none",
         "fault_kind": kind if wheels else "none",
@@ -472,6 +525,24 @@ def sample_scenario(
         "camera": sc.camera.enabled,
         **{k: float(v) for k, v in params.items()},
     }
+    # Start and goal last: a feasible pair needs the sample's obstacles.
+    start, goal, tries = _draw_start_goal(study, base, sc, rng)
+    drawn["draws"] = tries
+    if start is None:
+        raise InfeasibleSample(
+            f"sample {index}: no feasible start/goal pair in {study.max_tries} "
+            "draws: widen the start/goal distributions or raise max_tries",
+            drawn,
+        )
+    sc.start, sc.goal = start, goal
+    drawn.update(
+        start_x=start[0],
+        start_y=start[1],
+        start_theta=start[2],
+        goal_x=goal[0],
+        goal_y=goal[1],
+        goal_theta=goal[2],
+    )
     return sc, drawn
 
 

@@ -1,6 +1,9 @@
-"""A study's report, from its Parquet rows alone: `study_summary.json` and
-figures (success by fault set and kind with 95 % Wilson intervals, delays,
-slip and wheel-speed distributions, start positions by outcome)."""
+"""A study's report, from its folder alone (its Parquet rows, study.yaml and
+base_scenario.yaml): `study_summary.json` (success rates with 95 % Wilson
+intervals, each run's `outcome` counted by obstacle layout and by fault
+set, the stalled runs' final distances to goal, diagnosis accuracy,
+delays, slip, wheel speeds) and the figures of `FIGURES`. The outcome is
+computed from the row, so the folders of older studies report too."""
 
 import math
 import os
@@ -9,6 +12,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from diagrams.output import write_json
+from diagrams.study.config import BASE_LAYOUT
 from diagrams.study.runner import read_rows, total_elapsed_s
 
 #: z of a two-sided 95 % interval.
@@ -18,7 +22,9 @@ FIGURES = {
     "study_success.png": "success rate by fault set, 95 % Wilson intervals",
     "study_distributions.png": "time to goal, isolation delay, slip fraction "
     "and max wheel speed",
-    "study_starts.png": "start positions coloured by outcome",
+    "study_failures.png": "one panel per obstacle layout: its wall and "
+    "obstacles (dashed: inflated by the robot radius), and the start, goal "
+    "and final position of each run that did not arrive, by outcome",
 }
 
 
@@ -33,13 +39,50 @@ def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, floa
     return (max(0.0, centre - half), min(1.0, centre + half))
 
 
+#: A run's outcome (`outcome`), in the report's order, with what it means.
+OUTCOMES = {
+    "arrived": "reached its goal (kept within the tolerances to the end) "
+    "without a collision",
+    "stalled": "ran without a collision but ended away from its goal: at rest "
+    "short of it, or its duration over",
+    "collided": "touched an obstacle or the wall (whether it reached its goal or not)",
+    "failed": "the run raised an error (status failed)",
+    "timed_out": "stopped by the study's timeout_s of wall time (status timeout)",
+    "infeasible": "no feasible start/goal pair was drawn (status infeasible)",
+}
+#: The outcome of a run whose row has each status but "ok".
+_NOT_OK = {"failed": "failed", "timeout": "timed_out", "infeasible": "infeasible"}
+
+
+def outcome(row) -> str:
+    """The run's outcome, one of `OUTCOMES`: by its status, and for a run
+    that is ok, collided before arrived (a run that reaches its goal through
+    an obstacle did not succeed), else stalled. ValueError for a status a
+    study does not write."""
+    status = row.get("status")
+    if status in _NOT_OK:
+        return _NOT_OK[status]
+    if status != "ok":
+        raise ValueError(
+            f"study row {row.get('sample')}: status {status!r} is not one of "
+            f"ok, {', '.join(_NOT_OK)}"
+        )
+    if row.get("collided"):
+        return "collided"
+    return "arrived" if row.get("reached_goal") else "stalled"
+
+
 def succeeded(row) -> bool:
-    """Reached the goal without a collision."""
-    return (
-        row.get("status") == "ok"
-        and bool(row.get("reached_goal"))
-        and not row.get("collided")
-    )
+    """Reached the goal without a collision (`outcome` "arrived")."""
+    return outcome(row) == "arrived"
+
+
+def layout_name(layout) -> str:
+    """A sample's `obstacle_layout` as the report names it: its number, or
+    "base" (the base scenario's obstacles), "unknown" when not drawn."""
+    if layout is None:
+        return "unknown"
+    return "base" if int(layout) == BASE_LAYOUT else str(int(layout))
 
 
 def fault_time(row) -> float | None:
@@ -93,17 +136,49 @@ def _rate(rows, predicate) -> dict:
     }
 
 
-def _quantiles(values) -> dict:
+def _quantiles(values, levels=(50, 95)) -> dict:
+    """n, the percentiles `levels` (p50, p95 ...) and the max of the finite
+    `values` (None ones left out); {"n": 0} when there are none."""
     values = np.asarray([v for v in values if v is not None and math.isfinite(v)])
     if values.size == 0:
         return {"n": 0}
-    q = np.quantile(values, [0.5, 0.95])
+    q = np.percentile(values, levels)
     return {
         "n": int(values.size),
-        "p50": float(q[0]),
-        "p95": float(q[1]),
+        **{f"p{level:g}": float(v) for level, v in zip(levels, q)},
         "max": float(values.max()),
     }
+
+
+def count_outcomes(rows) -> dict:
+    """{outcome: runs} over `rows`, every outcome of `OUTCOMES` (0 too)."""
+    counts = dict.fromkeys(OUTCOMES, 0)
+    for r in rows:
+        counts[outcome(r)] += 1
+    return counts
+
+
+def outcomes_by(rows, key) -> dict:
+    """{group: `count_outcomes`} for each value of the column `key`
+    (obstacle_layout by `layout_name`, others as strings; "unknown" when
+    the row has none)."""
+    name = layout_name if key == "obstacle_layout" else _group_name
+    groups = {}
+    for r in rows:
+        groups.setdefault(name(r.get(key)), []).append(r)
+    return {g: count_outcomes(groups[g]) for g in sorted(groups, key=_natural)}
+
+
+def _group_name(value) -> str:
+    return "unknown" if value is None else str(value)
+
+
+def _natural(name: str):
+    """Groups in a readable order: numbers by value, before names."""
+    try:
+        return (0, int(name), "")
+    except ValueError:
+        return (1, 0, name)
 
 
 def isolation_delay(row) -> float | None:
@@ -124,6 +199,7 @@ def summarize_study(rows, elapsed_s=math.nan) -> dict:
             for g in groups
         }
     diagnosed = [r for r in rows if diagnosis_correct(r) is not None]
+    stalled = [r for r in rows if outcome(r) == "stalled"]
     return {
         "runs": len(rows),
         "status": {
@@ -132,6 +208,13 @@ def summarize_study(rows, elapsed_s=math.nan) -> dict:
         },
         "success": _rate(rows, succeeded),
         "success_by": by,
+        "outcomes": count_outcomes(rows),
+        "outcomes_by": {
+            key: outcomes_by(rows, key) for key in ("obstacle_layout", "fault_set")
+        },
+        "stalled_final_distance_m": _quantiles(
+            (r.get("final_position_error_m") for r in stalled), (5, 25, 50, 75, 95)
+        ),
         "diagnosis": {
             "runs": len(diagnosed),
             "accuracy": _rate(diagnosed, diagnosis_correct),
@@ -197,32 +280,159 @@ def plot_histogram(ax, values, label, unit):
     return ax
 
 
-def plot_starts(ax, rows):
-    colours = {"success": "tab:green", "failure": "tab:red", "error": "tab:purple"}
-    for outcome, colour in colours.items():
-        pts = [
-            (r["start_x"], r["start_y"])
-            for r in rows
-            if "start_x" in r
-            and r.get("start_x") is not None
-            and _outcome(r) == outcome
-        ]
-        if pts:
-            xy = np.array(pts)
-            ax.scatter(
-                xy[:, 0], xy[:, 1], s=8, c=colour, label=f"{outcome} ({len(pts)})"
+#: The colour of each outcome in the figures.
+OUTCOME_COLOURS = {
+    "arrived": "tab:green",
+    "stalled": "tab:orange",
+    "collided": "tab:red",
+    "failed": "tab:purple",
+    "timed_out": "tab:brown",
+    "infeasible": "tab:gray",
+}
+
+
+def study_world(out_dir):
+    """The study's world from its folder (study.yaml, base_scenario.yaml):
+    (layouts, workspace, robot_radius): `diagrams.study.config.study_layouts`,
+    the base scenario's WorkspaceConfig (its wall) and the radius [m] by
+    which the navigation inflates obstacles and wall."""
+    from diagrams.scenario import ScenarioConfig
+    from diagrams.study.config import StudyConfig, study_layouts
+    from diagrams.study.runner import BASE_FILE, STUDY_FILE
+    from systems.model.validation import load_yaml_typed
+
+    study = load_yaml_typed(StudyConfig, filename=os.path.join(out_dir, STUDY_FILE))
+    base = load_yaml_typed(ScenarioConfig, filename=os.path.join(out_dir, BASE_FILE))
+    return study_layouts(study, base), base.workspace, base.robot.robot_radius_m
+
+
+def plot_world(ax, workspace, obstacles, robot_radius):
+    """The wall and `obstacles` (ObstacleConfig), each with its boundary
+    inflated by `robot_radius` dashed (where the robot's centre cannot go);
+    the circles' gid: "wall", "inflated wall", "obstacle", "inflated
+    obstacle"."""
+    from matplotlib.patches import Circle
+
+    c, r = workspace.center, workspace.radius
+    ax.add_patch(Circle(c, r, fill=False, color="k", lw=1.5, gid="wall"))
+    ax.add_patch(
+        Circle(
+            c,
+            r - robot_radius,
+            fill=False,
+            color="0.45",
+            lw=0.8,
+            ls="--",
+            gid="inflated wall",
+        )
+    )
+    for o in obstacles:
+        ax.add_patch(
+            Circle(o.center, o.radius, fc="0.75", ec="k", lw=1.0, gid="obstacle")
+        )
+        ax.add_patch(
+            Circle(
+                o.center,
+                o.radius + robot_radius,
+                fill=False,
+                color="0.45",
+                lw=0.8,
+                ls="--",
+                gid="inflated obstacle",
             )
+        )
+    margin = 0.1 * r
+    ax.set_xlim(c[0] - r - margin, c[0] + r + margin)
+    ax.set_ylim(c[1] - r - margin, c[1] + r + margin)
     ax.set_aspect("equal")
-    ax.set_xlabel("start x [m]")
-    ax.set_ylabel("start y [m]")
-    ax.legend(fontsize=8)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
     return ax
 
 
-def _outcome(row) -> str:
-    if row.get("status") != "ok":
-        return "error"
-    return "success" if succeeded(row) else "failure"
+def plot_failed_runs(ax, rows):
+    """Each run of `rows` that did not arrive (`outcome`): its start (o),
+    goal (*) and final position (x, when the run has one), coloured by
+    outcome; a thin line from the start to the final position and a dotted
+    one on to the goal (straight to the goal when there is no final
+    position). Returns {outcome: runs drawn}."""
+    drawn = {}
+    for r in rows:
+        o = outcome(r)
+        if o == "arrived" or r.get("start_x") is None or r.get("goal_x") is None:
+            continue
+        drawn[o] = drawn.get(o, 0) + 1
+        colour = OUTCOME_COLOURS[o]
+        start, goal = (r["start_x"], r["start_y"]), (r["goal_x"], r["goal_y"])
+        final = None
+        if r.get("final_x_m") is not None:
+            final = (r["final_x_m"], r["final_y_m"])
+        via = final or start
+        if final is not None:
+            ax.plot(*zip(start, final), color=colour, lw=0.7, alpha=0.8)
+            ax.plot(*final, "x", color=colour, ms=6, mew=1.5)
+        ax.plot(*zip(via, goal), color=colour, lw=0.7, ls=":", alpha=0.8)
+        ax.plot(*start, "o", mfc="none", mec=colour, ms=5, mew=1.2)
+        ax.plot(*goal, "*", color=colour, ms=8)
+    return drawn
+
+
+def plot_failures(fig, rows, layouts, workspace, robot_radius):
+    """One panel per obstacle layout (`study_world`): its world
+    (`plot_world`) and the runs drawn with it that did not arrive
+    (`plot_failed_runs`); a legend of outcomes and markers below. Returns
+    the panels, in the order of `layouts`."""
+    from matplotlib.lines import Line2D
+
+    n = len(layouts)
+    columns = min(3, n)
+    grid = fig.subplots(math.ceil(n / columns), columns, squeeze=False)
+    panels = list(grid.ravel()[:n])
+    for ax in grid.ravel()[n:]:
+        fig.delaxes(ax)
+    totals = dict.fromkeys(OUTCOMES, 0)
+    for ax, (k, obstacles) in zip(panels, layouts.items()):
+        name = layout_name(k)
+        mine = [r for r in rows if layout_name(r.get("obstacle_layout")) == name]
+        plot_world(ax, workspace, obstacles, robot_radius)
+        for o, c in plot_failed_runs(ax, mine).items():
+            totals[o] += c
+        counts = count_outcomes(mine)
+        failed = ", ".join(
+            f"{c} {o}" for o, c in counts.items() if c and o != "arrived"
+        )
+        title = "base scenario's obstacles" if name == "base" else f"layout {name}"
+        ax.set_title(
+            f"{title} ({len(obstacles)} obstacles): {counts['arrived']}/{len(mine)} "
+            f"arrived\n{failed or 'no failed runs'}",
+            fontsize=9,
+        )
+    handles = [
+        Line2D([], [], color=OUTCOME_COLOURS[o], lw=3, label=f"{o} ({totals[o]})")
+        for o in OUTCOMES
+        if totals[o] and o != "arrived"
+    ] + [
+        Line2D([], [], ls="none", marker="o", mfc="none", mec="k", label="start"),
+        Line2D([], [], ls="none", marker="*", color="k", ms=8, label="goal"),
+        Line2D(
+            [], [], ls="none", marker="x", color="k", mew=1.5, label="final position"
+        ),
+        Line2D(
+            [],
+            [],
+            color="0.45",
+            lw=0.8,
+            ls="--",
+            label=f"inflated by the robot radius {robot_radius:g} m",
+        ),
+    ]
+    fig.legend(
+        handles=handles,
+        loc="outside lower center",
+        ncols=min(5, len(handles)),
+        fontsize=8,
+    )
+    return panels
 
 
 def write_study_report(out_dir) -> dict:
@@ -250,7 +460,16 @@ def write_study_report(out_dir) -> dict:
         "rad/s",
     )
     fig.savefig(os.path.join(out_dir, "study_distributions.png"), dpi=110)
-    fig = Figure(figsize=(6, 6), layout="constrained")
-    plot_starts(fig.subplots(), rows)
-    fig.savefig(os.path.join(out_dir, "study_starts.png"), dpi=110)
+    layouts, workspace, robot_radius = study_world(out_dir)
+    columns = min(3, len(layouts))
+    fig = Figure(
+        figsize=(4.2 * columns, 4.4 * math.ceil(len(layouts) / columns) + 0.6),
+        layout="constrained",
+    )
+    plot_failures(fig, rows, layouts, workspace, robot_radius)
+    fig.suptitle(
+        f"{os.path.basename(os.path.abspath(out_dir))}: the runs that did not "
+        "arrive, by obstacle layout"
+    )
+    fig.savefig(os.path.join(out_dir, "study_failures.png"), dpi=110)
     return summary

@@ -69,7 +69,7 @@ def run_sample(study: StudyConfig, base, index: int, stop=None) -> dict:
         row["status"] = "ok"
         row["error"] = None
     except InfeasibleSample as e:
-        row.update(status="infeasible", error=str(e))
+        row.update(e.drawn, status="infeasible", error=str(e))
     except TimeoutError as e:
         row.update(status="timeout", ended="timeout", error=str(e))
     except KeyboardInterrupt:
