@@ -429,10 +429,28 @@ def plot_failures(fig, rows, layouts, workspace, robot_radius):
     fig.legend(
         handles=handles,
         loc="outside lower center",
-        ncols=min(5, len(handles)),
+        ncols=min(3 if columns == 1 else 5, len(handles)),
         fontsize=8,
     )
     return panels
+
+
+def failures_figure(out_dir, rows, make_figure=Figure):
+    """study_failures.png of the study in `out_dir` (`plot_failures` of
+    `rows` over the layouts of `study_world`), sized for its panels;
+    `make_figure` (Figure, or pyplot.figure in a notebook) makes it."""
+    layouts, workspace, robot_radius = study_world(out_dir)
+    columns = min(3, len(layouts))
+    fig = make_figure(
+        figsize=(max(6.0, 4.2 * columns), 4.4 * math.ceil(len(layouts) / columns) + 1),
+        layout="constrained",
+    )
+    plot_failures(fig, rows, layouts, workspace, robot_radius)
+    fig.suptitle(
+        f"{os.path.basename(os.path.abspath(out_dir))}: the runs that did not "
+        "arrive, by obstacle layout"
+    )
+    return fig
 
 
 def write_study_report(out_dir) -> dict:
@@ -460,16 +478,6 @@ def write_study_report(out_dir) -> dict:
         "rad/s",
     )
     fig.savefig(os.path.join(out_dir, "study_distributions.png"), dpi=110)
-    layouts, workspace, robot_radius = study_world(out_dir)
-    columns = min(3, len(layouts))
-    fig = Figure(
-        figsize=(4.2 * columns, 4.4 * math.ceil(len(layouts) / columns) + 0.6),
-        layout="constrained",
-    )
-    plot_failures(fig, rows, layouts, workspace, robot_radius)
-    fig.suptitle(
-        f"{os.path.basename(os.path.abspath(out_dir))}: the runs that did not "
-        "arrive, by obstacle layout"
-    )
+    fig = failures_figure(out_dir, rows)
     fig.savefig(os.path.join(out_dir, "study_failures.png"), dpi=110)
     return summary
