@@ -790,6 +790,12 @@ def test_study_rows_read_as_one_table_by_every_reader(tmp_path, monkeypatch):
     assert summary["success"]["successes"] == sum(
         1 for r in ok if r["reached_goal"] and not r["collided"]
     )
+    # The final position (the failure map's) is where the final error is
+    # measured from.
+    for r in ok:
+        assert math.hypot(
+            r["final_x_m"] - r["goal_x"], r["final_y_m"] - r["goal_y"]
+        ) == pytest.approx(r["final_position_error_m"], abs=1e-12)
 
 
 def test_resume_reads_the_flushes_of_an_unfinished_study(tmp_path):
