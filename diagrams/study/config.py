@@ -257,7 +257,10 @@ class StudyConfig:
     min_start_goal_distance_m: float = 0.5
     #: Draws of a start/goal pair before the sample counts as infeasible.
     max_tries: int = 100
-    #: Obstacle layouts, equally likely; unset: the base scenario's.
+    #: Obstacle layouts (lists of obstacles in the base scenario's wall),
+    #: equally likely, the row's obstacle_layout their index; unset: the
+    #: base scenario's (obstacle_layout -1). Each must be admissible
+    #: (`check_layouts`, when the study loads).
     obstacle_layouts: list[list[ObstacleConfig]] | None = None
     faults: FaultDistribution = dataclasses.field(default_factory=FaultDistribution)
     #: Fault-state sources, equally likely (oracle, bank).
