@@ -6,13 +6,14 @@
 #               speed figures that do not drift with the host
 #   make floor  print the closed loop's speed with its numerics made free:
 #               the most that faster numerics alone could give here
+#   make lcm-types  regenerate systems/bridge/mecanum_lcm from the .lcm files
 #   make notebooks  execute every notebook in place (full versions), so that
 #               the committed files carry their figures
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV := .venv
 STAMP := $(VENV)/.installed
 
-.PHONY: setup run test test-all bench instructions floor notebooks clean
+.PHONY: setup run test test-all bench instructions floor notebooks clean lcm-types
 
 setup: $(STAMP)
 
@@ -49,3 +50,6 @@ notebooks: $(STAMP)
 
 clean:
 	rm -rf $(VENV) out .pytest_cache
+
+lcm-types: $(STAMP)
+	$(VENV)/bin/python -m systems.bridge.generate
