@@ -618,6 +618,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_study_parser(sub, parents=[common])
 
+    from diagrams.hardware_commands import add_parsers as add_hardware_parsers
+
+    add_hardware_parsers(sub, parents=[common, writes])
+
     matrix = sub.add_parser(
         "fault-matrix",
         parents=[common, quiet, writes],

@@ -504,6 +504,7 @@ class ProcessRun:
 
     logs: Logs
     ended: str
+    extra: dict
 
 
 def run_robot(
@@ -529,6 +530,7 @@ def run_robot(
     robot.set_start(sim.get_mutable_context(), scenario.start)
     stops = WatchdogStops(robot, sim.get_system())
     sim.set_monitor(_stop_monitor(stop, sim.get_system(), stops))
+    start = time.perf_counter()
     sim.Initialize()
     ended = "duration"
     while sim.get_context().get_time() < duration_s - 1e-9:
@@ -549,15 +551,18 @@ def run_robot(
     logs = read_logs(
         logger,
         sim.get_context(),
-        link=robot.link_stats(),
-        watchdog_stops=stops.stops,
         ended=ended,
         interrupted=False,
+        wall_time_s=time.perf_counter() - start,
+        fault_strike=robot.actuation.injector.strike(
+            robot.actuation.injector.GetMyContextFromRoot(sim.get_context())
+        ),
         mode_switches=robot.plant.num_mode_switches(
             robot.plant.GetMyContextFromRoot(sim.get_context())
         ),
     )
-    return ProcessRun(logs, ended)
+    extra = {"link": robot.link_stats(), "watchdog_stops": stops.stops}
+    return ProcessRun(logs, ended, extra)
 
 
 def run_drive(
@@ -618,10 +623,9 @@ def run_drive(
     logs = read_logs(
         logger,
         sim.get_context(),
-        link=drive.link_stats(),
         ended=ended["why"],
         interrupted=ended["why"] == "stopped",
         wall_time_s=wall,
         mode_switches=0,
     )
-    return ProcessRun(logs, ended["why"])
+    return ProcessRun(logs, ended["why"], {"link": drive.link_stats()})
