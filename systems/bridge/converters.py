@@ -56,7 +56,9 @@ class TolerantSerializer(SerializerInterface):
     """`PySerializer` that counts (``rejected``) and ignores what does not
     decode as `lcm_type` (a foreign type's fingerprint, a truncated
     buffer): the subscriber then keeps its previous message, which the
-    receivers do not take as new."""
+    receivers do not take as new. (LcmSubscriberSystem decodes in its update
+    event the newest bytes received since the previous one: of several
+    messages that arrive between two updates only the newest is seen.)"""
 
     def __init__(self, lcm_type):
         SerializerInterface.__init__(self)
@@ -70,9 +72,15 @@ class TolerantSerializer(SerializerInterface):
         return AbstractValue.Make(self._lcm_type())
 
     def Deserialize(self, buffer, abstract_value):
+        buffer = bytes(buffer)
         try:
-            message = self._lcm_type.decode(bytes(buffer))
+            message = self._lcm_type.decode(buffer)
+            # LCM's encoding is canonical: a whole message encodes back to
+            # the same bytes (lcm's decode accepts a short string silently).
+            whole = message.encode() == buffer
         except Exception:  # anything that is not our message: count, ignore
+            whole = False
+        if not whole:
             self.rejected += 1
             return
         abstract_value.set_value(message)

@@ -1,0 +1,144 @@
+"""The LCM bridge (systems/bridge, diagrams/hardware.py): generated types are
+current, malformed and foreign messages are counted and ignored, the robot
+and the drive close the loop over one in-process DrakeLcm("memq://") in
+lockstep, the robot's watchdog brakes the base. Nothing here leaves the
+process (memq); the two-process test is tests/test_lcm_two_process.py."""
+
+import filecmp
+import math
+import os
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("DRAKE_ALLOW_NETWORK", "none")
+
+from diagrams.closed_loop import simulate_scenario  # noqa: E402
+from diagrams.hardware import run_lockstep  # noqa: E402
+from diagrams.scenario import load_scenario  # noqa: E402
+from systems.bridge import generate  # noqa: E402
+from systems.bridge.converters import (  # noqa: E402
+    COMMAND_CHANNEL,
+    POSE_CHANNEL,
+    TolerantSerializer,
+)
+from systems.bridge.mecanum_lcm import (  # noqa: E402
+    pose_t,
+    wheel_command_t,
+    wheel_status_t,
+)
+
+
+def test_generated_types_are_current(tmp_path):
+    """The committed mecanum_lcm is what lcm-gen makes of the .lcm files
+    (`make lcm-types` regenerates it)."""
+    fresh = generate.generate(tmp_path)
+    committed = generate.HERE / generate.PACKAGE
+    names = sorted(p.name for p in fresh.glob("*.py"))
+    assert names == sorted(p.name for p in committed.glob("*.py"))
+    match, mismatch, errors = filecmp.cmpfiles(fresh, committed, names, shallow=False)
+    assert not mismatch and not errors, f"regenerate (make lcm-types): {mismatch}"
+
+
+def test_messages_round_trip():
+    m = wheel_command_t()
+    m.utime, m.sequence, m.control_mode = 12, 3, wheel_command_t.MODE_TORQUE
+    m.torque_Nm = [1.0, -2.0, 3.0, -4.0]
+    back = wheel_command_t.decode(m.encode())
+    assert list(back.torque_Nm) == [1.0, -2.0, 3.0, -4.0] and back.sequence == 3
+
+
+def test_serializer_counts_and_ignores_foreign_and_truncated():
+    from pydrake.common.value import AbstractValue
+
+    serializer = TolerantSerializer(pose_t)
+    good = pose_t()
+    good.sequence, good.x, good.source = 1, 0.25, "test"
+    value = AbstractValue.Make(pose_t())
+    serializer.Deserialize(good.encode(), value)
+    assert value.get_value().x == 0.25
+    foreign = wheel_status_t()
+    for buffer in (foreign.encode(), b"", b"\x00" * 3, good.encode()[:-4]):
+        serializer.Deserialize(buffer, value)
+    assert serializer.rejected == 4
+    assert value.get_value().x == 0.25  # the previous message is kept
+
+
+@pytest.fixture(scope="module")
+def scenario2():
+    return load_scenario("scenario2")
+
+
+def test_malformed_messages_are_counted_and_ignored(scenario2):
+    """Garbage, a foreign type, a NaN torque and an unknown mode on the
+    command channel, garbage on the pose channel: counted, ignored, the
+    loop goes on."""
+
+    # (A subscriber keeps the newest message of those that arrive between
+    # two of its updates: one per step here.)
+    def tamper(lcm, t):
+        k = round(t * 1000)
+        if k == 500:
+            lcm.Publish(COMMAND_CHANNEL, b"\x01\x02garbage")
+        if k == 510:  # between two poses (30 Hz)
+            lcm.Publish(POSE_CHANNEL, b"\xff" * 40)
+        if k == 520:
+            lcm.Publish(COMMAND_CHANNEL, pose_t().encode())
+        if k in (702, 902):  # between two of the drive's commands
+            m = wheel_command_t()
+            m.utime, m.sequence = k, 10_000 + k
+            m.control_mode = 0 if k == 702 else 7
+            m.torque_Nm = [math.nan if k == 702 else 1.0] + [0.0] * 3
+            lcm.Publish(COMMAND_CHANNEL, m.encode())
+
+    run = run_lockstep(scenario2, duration_s=1.5, tamper=tamper)
+    link = run.robot.link_stats()[COMMAND_CHANNEL]
+    assert run.robot.serializer.rejected == 2
+    assert run.robot.receiver.stats.invalid == 2
+    assert link["rejected"] == 4
+    assert run.drive.serializers[POSE_CHANNEL].rejected == 1
+    assert np.all(np.isfinite(run.robot_logs["torque_command"]))
+    # The loop kept going: the base moved on.
+    assert np.linalg.norm(run.robot_logs["pose"][-1][:2] - scenario2.start[:2]) > 0.05
+    assert not run.watchdog_stops
+
+
+def test_watchdog_brakes_to_rest_when_the_drive_stops(scenario2):
+    """The drive stops sending at 3 s (the base is moving): within 50 ms the
+    driver brakes, at rest (< 0.01 m/s) within 0.3 s of the last command,
+    in simulated time."""
+    run = run_lockstep(scenario2, duration_s=3.6, drive_stops_at_s=3.0)
+    logs = run.robot_logs
+    before = logs["body_velocity"][np.searchsorted(logs.time, 2.99)]
+    assert math.hypot(before[0], before[1]) > 0.1
+    (stop,) = run.watchdog_stops
+    assert 2.99 <= stop["last_command_s"] <= 3.0
+    assert stop["safe_s"] - stop["last_command_s"] <= 0.05 + 0.003
+    assert stop["at_rest_s"] is not None
+    assert stop["at_rest_s"] - stop["last_command_s"] <= 0.3
+    print("watchdog stop", stop)
+
+
+def test_lockstep_closed_loop_matches_the_one_process_simulation(scenario2):
+    """Scenario 2 (wheel 1 lost at 5 s) over memq: the bank isolates wheel 1,
+    the base reaches the goal, the path is within 5 cm of the one-process
+    simulation (whose bank reads the same 30 Hz noisy pose)."""
+    duration = 20.0
+    run = run_lockstep(scenario2, duration_s=duration)
+    scenario2.duration_s = duration
+    ref = simulate_scenario(scenario2)
+    path = run.robot_logs["pose"][:, :2]
+    ref_path = ref.logs["pose"][:, :2]
+    deviation = max(np.min(np.linalg.norm(ref_path - p, axis=1)) for p in path)
+    print("lockstep path deviation [m]", deviation)
+    assert deviation < 0.05
+    goal = np.asarray(scenario2.goal[:2])
+    assert np.linalg.norm(path[-1] - goal) < 0.02
+    fault = run.drive_logs["fault_state"]
+    isolated = run.drive_logs.time[np.argmax(fault[:, 0] > 0.5)]
+    assert np.all(fault[-1] == [1, 0, 0, 0])
+    assert 5.0 <= isolated < 8.0
+    print("isolated wheel 1 at", isolated)
+    link = run.drive.link_stats()[POSE_CHANNEL]
+    assert link["drops"] == 0 and link["latency_max_s"] < 0.005
+    assert not run.drive_logs["command_holding"][run.drive_logs.time > 0.1].any()
