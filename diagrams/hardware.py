@@ -83,7 +83,8 @@ PUBLISH_OFFSET_S = 0.001
 #: Body speed below which the base counts as at rest [m/s].
 REST_SPEED_MPS = 0.01
 
-_UNMEASURED = {"contact_forces": 4, "slip_velocities": 8, "wheel_modes": 4}
+#: The plant's outputs that no encoder measures (zeros in the drive's logs).
+_UNMEASURED = ("contact_forces", "slip_velocities", "wheel_modes")
 
 
 def _subscriber(builder, lcm, channel, lcm_type, name):
@@ -224,7 +225,9 @@ def make_drive_loop(
         "wheel_speeds": status_rx.GetOutputPort("wheel_speeds"),
         "wheel_angles": status_rx.GetOutputPort("wheel_angles"),
     }
-    for name, size in _UNMEASURED.items():
+    sizes = MecanumSlipPlant(scenario.robot)
+    for name in _UNMEASURED:
+        size = sizes.GetOutputPort(name).size()
         outputs[name] = builder.AddNamedSystem(
             f"unmeasured_{name}", ConstantVectorSource(np.zeros(size))
         ).get_output_port()
@@ -571,6 +574,7 @@ def run_drive(
     duration_s: float,
     stop=None,
     realtime_rate: float = 1.0,
+    announce=None,
 ) -> ProcessRun:
     """The drive process: `make_drive_loop` on DrakeLcm(`lcm_url`), paced to
     real time, until `duration_s`, the measured base at rest at the goal
@@ -614,6 +618,8 @@ def run_drive(
     sim.set_monitor(monitor)
     start = time.perf_counter()
     sim.Initialize()
+    if announce is not None:
+        announce(f"drive: commanding the base on {lcm_url}")
     sim.AdvanceTo(duration_s)
     wall = time.perf_counter() - start
     # The base first: brake now rather than after the robot's watchdog.

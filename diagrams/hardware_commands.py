@@ -15,6 +15,7 @@ import contextlib
 import json
 import os
 import signal
+import sys
 
 from diagrams.interrupt import stop_on_sigint
 
@@ -116,7 +117,14 @@ def run_drive_command(args) -> int:
     scenario = _scenario(args)
     with _stop_on_signals(args.quiet) as stop:
         run = run_drive(
-            scenario, args.lcm_url, scenario.duration_s, stop, args.realtime_rate
+            scenario,
+            args.lcm_url,
+            scenario.duration_s,
+            stop,
+            args.realtime_rate,
+            announce=None
+            if args.quiet
+            else lambda line: print(line, file=sys.stderr, flush=True),
         )
     summary = _write(args, scenario, run)
     print(json.dumps({"out": args.out, **summary}, indent=2, default=str))

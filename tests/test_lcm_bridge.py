@@ -103,19 +103,32 @@ def test_malformed_messages_are_counted_and_ignored(scenario2):
     assert not run.watchdog_stops
 
 
-def test_watchdog_brakes_to_rest_when_the_drive_stops(scenario2):
-    """The drive stops sending at 3 s (the base is moving): within 50 ms the
-    driver brakes, at rest (< 0.01 m/s) within 0.3 s of the last command,
-    in simulated time."""
-    run = run_lockstep(scenario2, duration_s=3.6, drive_stops_at_s=3.0)
+@pytest.mark.parametrize(
+    "stop_s, bound_s",
+    [
+        (3.0, 0.3),
+        # After wheel 1 is lost the one-fault controller drives at 0.83 m/s:
+        # three wheels at the floor's grip (they slip at 1.45 N m) need
+        # about 0.45 s; the 0.3 s holds up to about 0.5 m/s.
+        (8.0, 0.55),
+    ],
+)
+def test_watchdog_brakes_to_rest_when_the_drive_stops(scenario2, stop_s, bound_s):
+    """The drive stops sending at `stop_s` (the base is moving): within 50 ms
+    the driver brakes, at rest (< 0.01 m/s) within `bound_s` of the last
+    command, in simulated time."""
+    run = run_lockstep(scenario2, duration_s=stop_s + 0.8, drive_stops_at_s=stop_s)
     logs = run.robot_logs
-    before = logs["body_velocity"][np.searchsorted(logs.time, 2.99)]
+    before = logs["body_velocity"][np.searchsorted(logs.time, stop_s - 0.01)]
     assert math.hypot(before[0], before[1]) > 0.1
     (stop,) = run.watchdog_stops
-    assert 2.99 <= stop["last_command_s"] <= 3.0
+    assert stop_s - 0.01 <= stop["last_command_s"] <= stop_s
     assert stop["safe_s"] - stop["last_command_s"] <= 0.05 + 0.003
     assert stop["at_rest_s"] is not None
-    assert stop["at_rest_s"] - stop["last_command_s"] <= 0.3
+    assert stop["at_rest_s"] - stop["last_command_s"] <= bound_s
+    # and stays at rest
+    after = logs["body_velocity"][logs.time > stop["at_rest_s"] + 0.05]
+    assert np.all(np.hypot(after[:, 0], after[:, 1]) < 0.01)
     print("watchdog stop", stop)
 
 

@@ -119,13 +119,16 @@ class LinkStats:
         latency = receipt - sent
         seq = np.array(self.sequence)
         jumps = np.diff(seq)
+        # A jump back, or far ahead (a MODE_STOP's own sequence), is a
+        # restart of the sender, not lost messages.
+        restart = (jumps < 1) | (jumps > 1000)
         out.update(
             latency_mean_s=float(latency.mean()),
             latency_p95_s=float(np.percentile(latency, 95)),
             latency_max_s=float(latency.max()),
             max_gap_s=float(np.diff(receipt).max()) if n > 1 else 0.0,
-            drops=int(np.sum(jumps[jumps > 1] - 1)),
-            restarts=int(np.sum(jumps < 1)),
+            drops=int(np.sum(jumps[(jumps > 1) & ~restart] - 1)),
+            restarts=int(np.sum(restart)),
             rate_hz=float((n - 1) / (receipt[-1] - receipt[0]))
             if n > 1 and receipt[-1] > receipt[0]
             else 0.0,
@@ -221,8 +224,8 @@ class CommandReceiver(_Receiver):
         params: YoubotParameters | None = None,
         timeout_s: float = COMMAND_TIMEOUT_S,
         poll_s: float = POLL_S,
-        gain_Nms: float = 0.5,
-        brake_torque_Nm: float = 1.2,
+        gain_Nms: float = 2.0,
+        brake_torque_Nm: float = 1.45,
         rest_speed_radps: float = 0.05,
         wall_clock: bool = False,
     ):
