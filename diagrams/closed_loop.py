@@ -86,8 +86,18 @@ class ClosedLoop:
         self.plant.SetPose(self.plant.GetMyMutableContextFromRoot(root_context), pose)
 
 
-def make_closed_loop(scenario: ScenarioConfig) -> ClosedLoop:
-    """The scenario's closed loop (see the module doc)."""
+def make_closed_loop(scenario: ScenarioConfig, hardware: bool = False, lcm=None):
+    """The scenario's closed loop (see the module doc). With `hardware` the
+    drive's side of it on `lcm` (a DrakeLcm): the same controller, bank and
+    exported port names, the plant and pose source replaced by LCM
+    subscribers and the torque command published
+    (`diagrams.hardware.make_drive_loop`, a DriveLoop)."""
+    if hardware:
+        from diagrams.hardware import make_drive_loop
+
+        if lcm is None:
+            raise ValueError("make_closed_loop(hardware=True) needs lcm=DrakeLcm(url)")
+        return make_drive_loop(scenario, lcm)
     scenario.validate()
     builder = DiagramBuilder()
     plant = add_plant(builder, scenario.simulated_robot)

@@ -155,3 +155,68 @@ def test_lockstep_closed_loop_matches_the_one_process_simulation(scenario2):
     link = run.drive.link_stats()[POSE_CHANNEL]
     assert link["drops"] == 0 and link["latency_max_s"] < 0.005
     assert not run.drive_logs["command_holding"][run.drive_logs.time > 0.1].any()
+
+
+def test_drive_holds_zero_torque_while_the_pose_is_stale_or_invalid():
+    """CommandEncoder after PoseReceiver: the controller's torque while the
+    newest pose is valid and at most 150 ms old, else zero torque
+    (MODE_ZERO, ``holding``)."""
+    from pydrake.lcm import DrakeLcm
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.lcm import LcmInterfaceSystem, LcmSubscriberSystem
+    from pydrake.systems.primitives import ConstantVectorSource
+
+    from systems.bridge.converters import CommandEncoder, PoseReceiver
+
+    lcm = DrakeLcm("memq://")
+    builder = DiagramBuilder()
+    lcm_system = builder.AddSystem(LcmInterfaceSystem(lcm))
+    sub = builder.AddSystem(
+        LcmSubscriberSystem(POSE_CHANNEL, TolerantSerializer(pose_t), lcm_system, 0.0)
+    )
+    rx = builder.AddSystem(PoseReceiver())
+    encoder = builder.AddSystem(CommandEncoder(0.005))
+    torque = builder.AddSystem(ConstantVectorSource([1.0, 2.0, 3.0, 4.0]))
+    builder.Connect(sub.get_output_port(), rx.GetInputPort("message"))
+    builder.Connect(rx.GetOutputPort("pose_ok"), encoder.GetInputPort("pose_ok"))
+    builder.Connect(torque.get_output_port(), encoder.GetInputPort("torque_command"))
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    sim.Initialize()
+    ctx = encoder.GetMyContextFromRoot(sim.get_context())
+
+    def pose(seq, quality):
+        m = pose_t()
+        m.utime, m.sequence, m.x, m.quality = seq, seq, 0.1 * seq, quality
+        lcm.Publish(POSE_CHANNEL, m.encode())
+
+    def command():
+        return encoder.GetOutputPort("message").Eval(ctx)
+
+    assert command().control_mode == wheel_command_t.MODE_ZERO  # no pose yet
+    pose(1, 1.0)
+    sim.AdvanceTo(0.1)
+    assert command().control_mode == wheel_command_t.MODE_TORQUE
+    assert list(command().torque_Nm) == [1.0, 2.0, 3.0, 4.0]
+    sim.AdvanceTo(0.16)  # the pose came at about 0.002 s
+    assert command().control_mode == wheel_command_t.MODE_ZERO
+    assert list(command().torque_Nm) == [0.0] * 4
+    assert encoder.GetOutputPort("holding").Eval(ctx)[0] == 1.0
+    pose(2, 1.0)
+    sim.AdvanceTo(0.2)
+    assert command().control_mode == wheel_command_t.MODE_TORQUE
+    pose(3, 0.0)  # invalid
+    sim.AdvanceTo(0.21)
+    assert command().control_mode == wheel_command_t.MODE_ZERO
+
+
+def test_make_closed_loop_hardware_keeps_the_port_names(scenario2):
+    from pydrake.lcm import DrakeLcm
+
+    from diagrams.builders import exported_outputs
+    from diagrams.closed_loop import make_closed_loop
+
+    sim_ports = set(exported_outputs(make_closed_loop(scenario2).diagram))
+    drive = make_closed_loop(scenario2, hardware=True, lcm=DrakeLcm("memq://"))
+    assert sim_ports <= set(exported_outputs(drive.diagram))
