@@ -83,6 +83,18 @@ PUBLISH_OFFSET_S = 0.001
 #: Body speed below which the base counts as at rest [m/s].
 REST_SPEED_MPS = 0.01
 
+#: The plant's outputs that the robot exports: those of the closed loop
+#: (`diagrams.closed_loop.PLANT_OUTPUTS`, which imports this module; a test
+#: checks they agree).
+PLANT_OUTPUTS = (
+    "pose",
+    "body_velocity",
+    "wheel_speeds",
+    "wheel_angles",
+    "contact_forces",
+    "slip_velocities",
+    "wheel_modes",
+)
 #: The plant's outputs that no encoder measures (zeros in the drive's logs).
 _UNMEASURED = ("contact_forces", "slip_velocities", "wheel_modes")
 
@@ -260,7 +272,7 @@ def make_drive_loop(
 @dataclasses.dataclass
 class Robot:
     """What `make_robot` built: the diagram (no inputs; outputs: the plant's
-    `diagrams.closed_loop.PLANT_OUTPUTS`, ``applied_torque``,
+    `PLANT_OUTPUTS`, ``applied_torque``,
     ``torque_command`` (the driver's: received or braking), ``fault_state``
     (the injected truth), ``safe_state``, ``measured_pose``), the plant, the
     actuation, the command receiver and its serializer."""
@@ -280,8 +292,6 @@ class Robot:
 
 def make_robot(scenario: ScenarioConfig, lcm, wall_clock: bool = False) -> Robot:
     """The simulated base as hardware on `lcm`; see the module doc."""
-    from diagrams.closed_loop import PLANT_OUTPUTS
-
     scenario.validate()
     builder = DiagramBuilder()
     lcm_system = builder.AddNamedSystem("lcm", LcmInterfaceSystem(lcm))
@@ -623,8 +633,10 @@ def run_drive(
     sim.AdvanceTo(duration_s)
     wall = time.perf_counter() - start
     # The base first: brake now rather than after the robot's watchdog.
-    for k in range(3):
+    # (several, spread over 40 ms: one lost datagram must not cost the stop)
+    for k in range(5):
         lcm.Publish(COMMAND_CHANNEL, stop_message(1_000_000_000 + k).encode())
+        time.sleep(0.01)
     log_final_sample(sim, logger)
     logs = read_logs(
         logger,

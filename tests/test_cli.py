@@ -847,6 +847,8 @@ def test_version_and_help_on_every_option(capsys):
         "fault-matrix",
         "bench",
         "study",
+        "robot",
+        "drive",
     }
     for name, sub in commands.choices.items():
         for action in sub._actions:

@@ -132,6 +132,22 @@ def test_watchdog_brakes_to_rest_when_the_drive_stops(scenario2, stop_s, bound_s
     print("watchdog stop", stop)
 
 
+def test_a_stop_message_brakes_at_once(scenario2):
+    """MODE_STOP (what the drive sends when it ends or is stopped): the
+    driver brakes on receipt, not 50 ms later."""
+    from systems.bridge.converters import stop_message
+
+    def tamper(lcm, t):
+        if round(t * 1000) == 3000:
+            lcm.Publish(COMMAND_CHANNEL, stop_message().encode())
+
+    run = run_lockstep(scenario2, duration_s=3.5, drive_stops_at_s=3.0, tamper=tamper)
+    (stop,) = run.watchdog_stops
+    assert stop["safe_s"] - stop["last_command_s"] <= 0.003
+    assert 3.0 <= stop["last_command_s"] <= 3.003
+    assert stop["at_rest_s"] - stop["last_command_s"] <= 0.25
+
+
 def test_lockstep_closed_loop_matches_the_one_process_simulation(scenario2):
     """Scenario 2 (wheel 1 lost at 5 s) over memq: the bank isolates wheel 1,
     the base reaches the goal, the path is within 5 cm of the one-process
@@ -214,9 +230,11 @@ def test_drive_holds_zero_torque_while_the_pose_is_stale_or_invalid():
 def test_make_closed_loop_hardware_keeps_the_port_names(scenario2):
     from pydrake.lcm import DrakeLcm
 
+    from diagrams import closed_loop, hardware
     from diagrams.builders import exported_outputs
     from diagrams.closed_loop import make_closed_loop
 
+    assert hardware.PLANT_OUTPUTS == closed_loop.PLANT_OUTPUTS
     sim_ports = set(exported_outputs(make_closed_loop(scenario2).diagram))
     drive = make_closed_loop(scenario2, hardware=True, lcm=DrakeLcm("memq://"))
     assert sim_ports <= set(exported_outputs(drive.diagram))
