@@ -68,15 +68,13 @@ def _stop_on_signals(quiet):
 
 
 def _write(args, scenario, run):
-    from diagrams.output import SUMMARY, output_directory, write_json
-    from diagrams.report import write_scenario_run
+    from diagrams.output import output_directory, write_json
+    from diagrams.report import LINK, write_scenario_run
 
     with output_directory(args.out, args.overwrite) as tmp:
-        summary = write_scenario_run(tmp, scenario, run.logs)
-        summary.update(ended=run.ended, **run.extra)
-        write_json(os.path.join(tmp, SUMMARY), summary)
-        write_json(os.path.join(tmp, "link.json"), run.extra)
-    return summary
+        # link.json first: the report merges it into summary.json.
+        write_json(os.path.join(tmp, LINK), {"ended": run.ended, **run.extra})
+        return write_scenario_run(tmp, scenario, run.logs)
 
 
 def _scenario(args):

@@ -13,6 +13,7 @@ any other, up to the time it reached (``sim_time_s``), with
 ``"interrupted": true`` in its summary.
 """
 
+import json
 import os
 
 from pydrake.common.yaml import yaml_dump_typed
@@ -44,6 +45,9 @@ from systems.model.parameters import (
 )
 
 REPLAY = "replay.html"
+#: A robot or drive run's link statistics (and run end, watchdog stops),
+#: merged into its summary.
+LINK = "link.json"
 DIAGNOSIS_JSON = "diagnosis.json"
 TABLES = "tables.md"
 
@@ -96,6 +100,10 @@ def report_scenario(out_dir) -> dict:
     scenario = load_scenario(os.path.join(out_dir, SCENARIO))
     logs = Logs.load(os.path.join(out_dir, LOGS))
     summary = {**summarize_scenario(scenario, logs), **run_status(logs)}
+    link = os.path.join(out_dir, LINK)
+    if os.path.exists(link):  # a robot or drive run (diagrams.hardware_commands)
+        with open(link) as f:
+            summary.update(json.load(f))
     write_json(os.path.join(out_dir, SUMMARY), summary)
     for name, fig in scenario_figures(scenario, logs, summary).items():
         save_figure(fig, os.path.join(out_dir, name))

@@ -176,7 +176,7 @@ def test_lockstep_closed_loop_matches_the_one_process_simulation(scenario2):
 def test_drive_holds_zero_torque_while_the_pose_is_stale_or_invalid():
     """CommandEncoder after PoseReceiver: the controller's torque while the
     newest pose is valid and at most 150 ms old, else zero torque
-    (MODE_ZERO, ``holding``)."""
+    (MODE_ZERO, ``holding``); a restarted pose source is taken at once."""
     from pydrake.lcm import DrakeLcm
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
@@ -225,6 +225,13 @@ def test_drive_holds_zero_torque_while_the_pose_is_stale_or_invalid():
     pose(3, 0.0)  # invalid
     sim.AdvanceTo(0.21)
     assert command().control_mode == wheel_command_t.MODE_ZERO
+    # The pose source restarts (its sequence from 1 again, another utime):
+    # taken at once.
+    m = pose_t()
+    m.utime, m.sequence, m.quality = 999, 1, 1.0
+    lcm.Publish(POSE_CHANNEL, m.encode())
+    sim.AdvanceTo(0.22)
+    assert command().control_mode == wheel_command_t.MODE_TORQUE
 
 
 def test_make_closed_loop_hardware_keeps_the_port_names(scenario2):

@@ -13,6 +13,7 @@ falls back to memq silently when a udpm URL fails: then it counts none)."""
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import textwrap
@@ -66,6 +67,8 @@ def test_robot_and_drive_processes_over_udpm_in_a_private_namespace(tmp_path):
         robot=$!
         $run drive scenario1 --out drive1 --duration 5 $opts > drive1.log 2>&1
         echo "drive1 exit $?"
+        $run report drive1 > report.log 2>&1
+        echo "report exit $?"
         $run drive scenario1 --out drive2 --duration 600 --lcm-url {URL} \
             > drive2.log 2>&1 &
         drive=$!
@@ -84,12 +87,20 @@ def test_robot_and_drive_processes_over_udpm_in_a_private_namespace(tmp_path):
         """
     )
     (tmp_path / "run.sh").write_text(script)
-    done = subprocess.run(
+    # Its own process group: a timeout ends the script and both processes.
+    process = subprocess.Popen(
         ["unshare", "-rn", "bash", str(tmp_path / "run.sh")],
-        capture_output=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
         text=True,
-        timeout=300,
+        start_new_session=True,
     )
+    try:
+        stdout, stderr = process.communicate(timeout=600)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)
+        stdout, stderr = process.communicate()
+    done = subprocess.CompletedProcess(process.args, process.returncode, stdout, stderr)
     logs = {
         name: (tmp_path / f"{name}.log").read_text()[-2000:]
         for name in ("robot", "drive1", "drive2")
@@ -98,6 +109,7 @@ def test_robot_and_drive_processes_over_udpm_in_a_private_namespace(tmp_path):
     context = f"{done.stdout}\n{done.stderr}\n{logs}"
     assert "drive1 exit 0" in done.stdout, context
     assert "robot exit 0" in done.stdout, context
+    assert "report exit 0" in done.stdout, context  # `report DIR` works
     robot = json.loads((tmp_path / "robot" / "summary.json").read_text())
     drive = json.loads((tmp_path / "drive1" / "summary.json").read_text())
     assert (tmp_path / "drive1" / "logs.npz").exists()
@@ -106,7 +118,7 @@ def test_robot_and_drive_processes_over_udpm_in_a_private_namespace(tmp_path):
     # Commands came from the drive processes (200 Hz for seconds).
     assert commands["messages"] > 200, context
     assert commands["restarts"] >= 1  # drive 2 after drive 1
-    poses = drive["link"]["MECANUM_POSE"]
+    poses = drive["link"]["MECANUM_POSE"]  # kept by `report`
     assert poses["messages"] > 30, context
     stops = robot["watchdog_stops"]
     assert stops, context
