@@ -6,27 +6,30 @@ process (memq); the two-process test is tests/test_lcm_two_process.py."""
 
 import filecmp
 import math
-import os
 
 import numpy as np
 import pytest
 
-os.environ.setdefault("DRAKE_ALLOW_NETWORK", "none")
-
-from diagrams.closed_loop import simulate_scenario  # noqa: E402
-from diagrams.hardware import run_lockstep  # noqa: E402
-from diagrams.scenario import load_scenario  # noqa: E402
-from systems.bridge import generate  # noqa: E402
-from systems.bridge.converters import (  # noqa: E402
+from diagrams.closed_loop import simulate_scenario
+from diagrams.hardware import run_lockstep
+from diagrams.scenario import load_scenario
+from systems.bridge import generate
+from systems.bridge.converters import (
     COMMAND_CHANNEL,
     POSE_CHANNEL,
     TolerantSerializer,
 )
-from systems.bridge.mecanum_lcm import (  # noqa: E402
+from systems.bridge.mecanum_lcm import (
     pose_t,
     wheel_command_t,
     wheel_status_t,
 )
+
+
+@pytest.fixture(autouse=True)
+def _no_network(monkeypatch):
+    """Drake may open no network here (memq:// needs none)."""
+    monkeypatch.setenv("DRAKE_ALLOW_NETWORK", "none")
 
 
 def test_generated_types_are_current(tmp_path):
