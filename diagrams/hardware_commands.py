@@ -55,7 +55,7 @@ def add_parsers(sub, parents=()):
 @contextlib.contextmanager
 def _stop_on_signals(quiet):
     """Ctrl-C (first: stop; second: quit) and SIGTERM (stop)."""
-    with stop_on_sigint("stopping the base, then writing", quiet=quiet) as stop:
+    with stop_on_sigint("stopping the base", quiet=quiet) as stop:
 
         def term(signum, frame):
             stop.requested = True
