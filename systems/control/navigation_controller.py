@@ -59,7 +59,11 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from systems.control.allocation import TractionAllocator
-from systems.control.navigation_function import NavigationFunction, Workspace
+from systems.control.navigation_function import (
+    NavigationFunction,
+    Workspace,
+    certified_k,
+)
 from systems.model.angles import rotation_2d, wrap_angle
 from systems.model.mecanum_model import MecanumModel, lock_bits
 from systems.model.motor import MotorCurve
@@ -67,6 +71,9 @@ from systems.model.validation import check, check_fields
 
 #: Torque allocations: the thesis's least squares, or traction-aware.
 ALLOCATIONS = ("traction", "thesis")
+#: Navigation laws: the thesis's (4.14) with the scheduled k, or the
+#: certified law (a k per world and goal, the log-form descent field).
+NAVIGATIONS = ("thesis", "certified")
 #: A wheel believed to deliver less than this share of its command counts
 #: as lost (its torque is not worth using).
 _MIN_EFFECTIVENESS = 0.05
@@ -150,6 +157,24 @@ class ControllerConfig:
     #: Traction allocation: predicted contact forces stay within
     #: (1 - friction_margin) mu_s F_N.
     friction_margin: float = 0.1
+    #: Navigation law: "thesis" (u_d = -k_NF J^T grad phi with the gain
+    #: schedule's k) or "certified" (k chosen per world and goal so that phi
+    #: has no minimum but the goal, u_d along the log form's descent field;
+    #: see the module docstring).
+    navigation: str = "thesis"
+    #: Certified law: u_d = -(arrival_rate / 2) J^T w, i.e. -arrival_rate
+    #: (q - q_g) near the goal [1/s] (then capped by the speed limits).
+    arrival_rate_per_s: float = 1.0
+    #: Certified law: where the position part of w is below this [m] (the
+    #: demand below arrival_rate * saddle_field_m / 2) farther than
+    #: saddle_goal_distance_m from the goal and psi curves down, the robot is
+    #: pushed off the saddle along the negative eigen-direction.
+    saddle_field_m: float = 0.1
+    #: Certified law: no saddle escape this close to the goal [m].
+    saddle_goal_distance_m: float = 0.05
+    #: Certified law: the escape push's speed on the saddle [m/s] (fading
+    #: linearly to 0 where |w| reaches saddle_field_m).
+    saddle_speed_mps: float = 0.1
 
     def validate(self) -> "ControllerConfig":
         self.nominal.validate("controller.nominal")
@@ -167,7 +192,16 @@ class ControllerConfig:
                 "steer_gate_m",
                 "steer_velocity_gain",
                 "min_turn_rate_radps",
+                "arrival_rate_per_s",
+                "saddle_field_m",
+                "saddle_goal_distance_m",
             ),
+        )
+        check(
+            "controller.saddle_speed_mps",
+            self.saddle_speed_mps,
+            ">= 0 m/s",
+            lambda v: v >= 0,
         )
         check(
             "controller.friction_margin",
@@ -179,6 +213,11 @@ class ControllerConfig:
             raise ValueError(
                 f"controller.allocation = {self.allocation!r} is invalid: must be "
                 f"one of {', '.join(ALLOCATIONS)}"
+            )
+        if self.navigation not in NAVIGATIONS:
+            raise ValueError(
+                f"controller.navigation = {self.navigation!r} is invalid: must be "
+                f"one of {', '.join(NAVIGATIONS)}"
             )
         return self
 
@@ -281,14 +320,24 @@ def navigation_functions(
     allow_blocked_passages: bool = False,
 ) -> tuple[NavigationFunction, NavigationFunction, NavigationFunction]:
     """The controller's navigation function for 0, 1 and 2 faulty wheels:
-    the exponent k of that fault count's gains; two faults (and
+    the exponent k of that fault count's gains (`navigation: thesis`) or the
+    world's and goal's certified k for all (`navigation: certified`,
+    systems.control.navigation_function.certified_k); two faults (and
     `control_heading` False) track position only."""
+    k_world = None
+    if config.navigation == "certified":
+        k_world = certified_k(
+            workspace,
+            goal,
+            robot_radius_m,
+            allow_blocked_passages=allow_blocked_passages,
+        )
     return tuple(
         NavigationFunction(
             workspace,
             goal,
             robot_radius_m,
-            k=gains.k,
+            k=gains.k if k_world is None else k_world,
             heading_weight=1.0 if (control_heading and n_faults < 2) else 0.0,
             allow_blocked_passages=allow_blocked_passages,
         )
@@ -360,6 +409,8 @@ class NavigationFunctionController(LeafSystem):
             else None
         )
         self._gains = _gain_schedule(self._config)
+        self._certified = self._config.navigation == "certified"
+        self._half_rate = 0.5 * self._config.arrival_rate_per_s
         self._nf = navigation_functions(
             workspace,
             goal,
@@ -456,23 +507,30 @@ class NavigationFunctionController(LeafSystem):
             # Fewer than two degrees of freedom left: nothing to control.
             return np.zeros(4)
         gains = setup.gains
-        k_nf = gains.k_nf
         c, s = math.cos(pose[2]), math.sin(pose[2])
-        _, g0, g1, g2, h00, h01, h02, h11, h12, h22 = setup.nf.derivative_terms(pose)
         ux, uy, w = velocity.tolist()
-        # q_dot = J_I V, and Hess phi q_dot.
-        qx, qy = c * ux - s * uy, s * ux + c * uy
-        hx = h00 * qx + h01 * qy + h02 * w
-        hy = h01 * qx + h11 * qy + h12 * w
-        hw = h02 * qx + h12 * qy + h22 * w
-        # descent = -J_I^T grad phi; dJ_I^T/dtheta grad phi = (-s g0 + c g1,
-        # -c g0 - s g1, 0).
-        d0, d1, d2 = -(c * g0 + s * g1), -(-s * g0 + c * g1), -g2
-        # u_d = k_nf descent and its rate.
-        e0, e1, e2 = k_nf * d0, k_nf * d1, k_nf * d2
-        f0 = -k_nf * (w * (-s * g0 + c * g1) + (c * hx + s * hy))
-        f1 = -k_nf * (w * (-c * g0 - s * g1) + (-s * hx + c * hy))
-        f2 = -k_nf * hw
+        if self._certified:
+            d0, d1, d2, e0, e1, e2, f0, f1, f2 = self._certified_demand(
+                setup.nf, pose, c, s, ux, uy, w
+            )
+        else:
+            k_nf = gains.k_nf
+            _, g0, g1, g2, h00, h01, h02, h11, h12, h22 = setup.nf.derivative_terms(
+                pose
+            )
+            # q_dot = J_I V, and Hess phi q_dot.
+            qx, qy = c * ux - s * uy, s * ux + c * uy
+            hx = h00 * qx + h01 * qy + h02 * w
+            hy = h01 * qx + h11 * qy + h12 * w
+            hw = h02 * qx + h12 * qy + h22 * w
+            # descent = -J_I^T grad phi; dJ_I^T/dtheta grad phi = (-s g0 + c g1,
+            # -c g0 - s g1, 0).
+            d0, d1, d2 = -(c * g0 + s * g1), -(-s * g0 + c * g1), -g2
+            # u_d = k_nf descent and its rate.
+            e0, e1, e2 = k_nf * d0, k_nf * d1, k_nf * d2
+            f0 = -k_nf * (w * (-s * g0 + c * g1) + (c * hx + s * hy))
+            f1 = -k_nf * (w * (-c * g0 - s * g1) + (-s * hx + c * hy))
+            f2 = -k_nf * hw
         on_lock = setup.on_lock
         spin = w if setup.free_heading else 0.0
         if (
@@ -510,6 +568,60 @@ class NavigationFunctionController(LeafSystem):
         if self._allocator is None:
             return self._thesis_allocation(setup.C, d1 + d0, setup.healthy, setup.e)
         return self._traction_allocation(setup, d1, d0, velocity, ux, uy, w)
+
+    def _certified_demand(self, nf: NavigationFunction, pose, c, s, ux, uy, w):
+        """The certified law's (descent, u_d, u_d_dot) before the speed caps,
+        as 9 floats: u_d = -(rate / 2) J_I^T w (w the log-form descent field,
+        NavigationFunction.descent_terms), its rate from dw/dq q_dot,
+        descent = -J_I^T grad phi = -c J_I^T w, plus the saddle escape on
+        u_d (module docstring)."""
+        cc, w0, w1, w2, D00, D01, D02, D10, D11, D12, D22 = nf.descent_terms(pose)
+        rate = self._half_rate
+        qx, qy = c * ux - s * uy, s * ux + c * uy
+        hx = D00 * qx + D01 * qy + D02 * w
+        hy = D10 * qx + D11 * qy + D12 * w
+        b0, b1 = c * w0 + s * w1, -s * w0 + c * w1  # J_I^T w
+        e0, e1, e2 = -rate * b0, -rate * b1, -rate * w2
+        f0 = -rate * (w * b1 + (c * hx + s * hy))
+        f1 = -rate * (-w * b0 + (-s * hx + c * hy))
+        f2 = -rate * D22 * w
+        m2 = w0 * w0 + w1 * w1
+        cfg = self._config
+        if m2 < cfg.saddle_field_m**2 and cfg.saddle_speed_mps > 0.0:
+            goal = nf.goal
+            if (pose[0] - goal[0]) ** 2 + (
+                pose[1] - goal[1]
+            ) ** 2 > cfg.saddle_goal_distance_m**2:
+                push = self._saddle_push(w0, w1, D00, 0.5 * (D01 + D10), D11, m2)
+                if push is not None:
+                    px, py = push
+                    e0 += c * px + s * py
+                    e1 += -s * px + c * py
+        return -cc * b0, -cc * b1, -cc * w2, e0, e1, e2, f0, f1, f2
+
+    def _saddle_push(self, w0, w1, a, b, d, m2):
+        """The world-frame escape velocity off a saddle of psi, or None where
+        the symmetric part [[a, b], [b, d]] of dw/dp has no negative
+        eigenvalue: along its eigenvector v, on the side -sign(w . v) (never
+        against the descent: w . push <= 0), at saddle_speed_mps fading to 0
+        where |w| reaches saddle_field_m."""
+        half = 0.5 * (a + d)
+        lam = half - math.hypot(0.5 * (a - d), b)
+        if not lam < 0.0:
+            return None
+        # Eigenvector of lam: (b, lam - a) or (lam - d, b), the longer.
+        vx, vy = b, lam - a
+        ux, uy = lam - d, b
+        if ux * ux + uy * uy > vx * vx + vy * vy:
+            vx, vy = ux, uy
+        norm = math.hypot(vx, vy)
+        if norm == 0.0:  # a multiple of the identity: any direction
+            vx, vy, norm = 1.0, 0.0, 1.0
+        cfg = self._config
+        speed = cfg.saddle_speed_mps * (1.0 - math.sqrt(m2) / cfg.saddle_field_m)
+        if w0 * vx + w1 * vy >= 0.0:
+            speed = -speed
+        return speed * vx / norm, speed * vy / norm
 
     def _fault_setup(self, faulty, effectiveness, locked) -> _FaultSetup | None:
         """The _FaultSetup of a belief, or None when fewer than two degrees

@@ -47,6 +47,7 @@ obstacle 2); the Python tuple ``Workspace.obstacles`` is of course indexed from 
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -59,7 +60,13 @@ __all__ = [
     "CircularObstacle",
     "Workspace",
     "NavigationFunction",
+    "K_LADDER",
+    "certified_k",
+    "spurious_minima",
 ]
+
+#: The exponents :func:`certified_k` tries, smallest first.
+K_LADDER = (2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0, 24.0, 32.0, 48.0, 64.0)
 
 
 def _finite(value, name: str) -> float:
@@ -481,9 +488,217 @@ class NavigationFunction:
         h12 = -B * (g1 * d2 + d1 * g2) + C * d1 * d2 - D * g1 * g2
         return phi, phi_x, phi_y, phi_theta, h00, h01, h02, h11, h12, h22
 
+    # ------------------------------------------------------------------ log form
+    def psi(self, q: Sequence[float]) -> float:
+        """psi(q) = k ln(gamma_d) - ln(beta): phi = (e**psi / (1 + e**psi))**(1/k) is
+        a monotone function of it, so the two share their critical points and the
+        direction of their gradients (-inf at the goal, nan outside the free space)."""
+        gamma = self._gamma(q)[0]
+        beta = self._beta(float(q[0]), float(q[1]))
+        if not beta > 0.0:
+            return math.nan
+        if gamma <= 0.0:
+            return -math.inf
+        return self._k * math.log(gamma) - math.log(beta)
+
+    def descent_terms(self, q: Sequence[float]) -> tuple[float, ...]:
+        """The log-form descent field of the certified law, on Python floats:
+
+            w = (gamma_d / k) grad psi = grad gamma_d - (gamma_d / k) grad ln beta,
+
+        smooth on the free space, = 2 (q - q_g) at the goal (with the heading
+        weight on theta), zero exactly at the goal and at psi's other critical
+        points; no power of gamma_d is formed, so nothing underflows for large k.
+        Also c = beta (gamma_d**k + beta)**(-1 - 1/k) > 0, with grad phi = c w
+        (evaluated in logs).  Returns (c, w_x, w_y, w_theta, then the Jacobian dw/dq
+        D_xx, D_xy, D_xtheta, D_yx, D_yy, D_ytheta, D_thetatheta); D is not symmetric
+        away from critical points, D_thetax = D_thetay = 0 (beta has no theta)."""
+        x = float(q[0])
+        y = float(q[1])
+        gamma, dx, dy, e = self._gamma(q)
+        hw = self._heading_weight
+        inv_k = self._inv_k
+        # ln beta and its gradient b and Hessian Hl as sums over the factors:
+        # grad ln f = g / f, Hess ln f = Hf / f - g g' / f**2.
+        wx, wy, w2 = self._wall
+        ax, ay = x - wx, y - wy
+        f = w2 - ax * ax - ay * ay
+        if not f > 0.0:
+            return (math.nan,) * 11
+        lb = math.log(f)
+        gx, gy = -2.0 * ax / f, -2.0 * ay / f
+        bx, by = gx, gy
+        lxx = -2.0 / f - gx * gx
+        lxy = -gx * gy
+        lyy = -2.0 / f - gy * gy
+        for cx, cy, r2 in self._obs:
+            ax, ay = x - cx, y - cy
+            f = ax * ax + ay * ay - r2
+            if not f > 0.0:
+                return (math.nan,) * 11
+            lb += math.log(f)
+            gx, gy = 2.0 * ax / f, 2.0 * ay / f
+            bx += gx
+            by += gy
+            lxx += 2.0 / f - gx * gx
+            lxy -= gx * gy
+            lyy += 2.0 / f - gy * gy
+        if gamma > 0.0:
+            # c = exp(lb - (1 + 1/k) ln(gamma**k + beta)), the sum by logaddexp.
+            kl = self._k * math.log(gamma)
+            big, small = (kl, lb) if kl > lb else (lb, kl)
+            ls = big + math.log1p(math.exp(small - big))
+            c = math.exp(lb - (1.0 + inv_k) * ls)
+        else:
+            c = math.exp(-inv_k * lb)
+        g0, g1, g2 = 2.0 * dx, 2.0 * dy, 2.0 * hw * e
+        t = gamma * inv_k
+        w0 = g0 - t * bx
+        w1 = g1 - t * by
+        # D = Hess gamma - (1/k) (b grad(gamma)' + gamma Hess ln beta).
+        bkx, bky = inv_k * bx, inv_k * by
+        return (
+            c,
+            w0,
+            w1,
+            g2,
+            2.0 - bkx * g0 - t * lxx,
+            -bkx * g1 - t * lxy,
+            -bkx * g2,
+            -bky * g0 - t * lxy,
+            2.0 - bky * g1 - t * lyy,
+            -bky * g2,
+            2.0 * hw,
+        )
+
     def __repr__(self) -> str:
         return (
             f"NavigationFunction(goal={self._goal}, robot_radius={self._robot_radius}, "
             f"k={self._k}, heading_weight={self._heading_weight}, "
             f"obstacles={len(self._workspace.obstacles)})"
         )
+
+
+# ---------------------------------------------------------------------- certification
+def _field(k, centers, r2, wall, goal, px, py):
+    """The position part of :meth:`NavigationFunction.descent_terms`' w at the points
+    (px, py) (arrays), and ln beta (nan outside the free space)."""
+    wx, wy, w2 = wall
+    ax, ay = px - wx, py - wy
+    f = w2 - ax * ax - ay * ay
+    bx, by = -2.0 * ax / f, -2.0 * ay / f
+    free = f > 0.0
+    for (cx, cy), rr in zip(centers, r2):
+        ax, ay = px - cx, py - cy
+        f = ax * ax + ay * ay - rr
+        free &= f > 0.0
+        bx += 2.0 * ax / f
+        by += 2.0 * ay / f
+    dx, dy = px - goal[0], py - goal[1]
+    t = (dx * dx + dy * dy) / k
+    return 2.0 * dx - t * bx, 2.0 * dy - t * by, free
+
+
+def spurious_minima(nf: NavigationFunction, spacing_m: float = 0.05, steps: int = 800):
+    """Local minima of psi (position only) other than the goal, found by a dense check:
+    the descent flow p <- p - h w / |w| (step h <= spacing/2, halved where it would
+    leave the free space) from every point of a square grid of `spacing_m` over the
+    free space; every end point farther than 2 spacings from the goal is refined by
+    Newton steps on w and kept if its Hessian of psi is positive definite (a minimum;
+    saddles, whose basins are thin, are not).  Returns a list of (x, y)."""
+    ws, rr = nf.workspace, nf.robot_radius
+    wall = (ws.center[0], ws.center[1], (ws.radius - rr) ** 2)
+    centers = [ob.center for ob in ws.obstacles]
+    r2 = [(ob.radius + rr) ** 2 for ob in ws.obstacles]
+    goal, k = nf.goal, nf.k
+    reach = ws.radius - rr
+    axis = np.arange(-reach, reach + spacing_m, spacing_m)
+    px, py = np.meshgrid(axis + ws.center[0], axis + ws.center[1])
+    px, py = px.ravel(), py.ravel()
+    keep = _field(k, centers, r2, wall, goal, px, py)[2]
+    px, py = px[keep], py[keep]
+    h = np.full(px.shape, 0.5 * spacing_m)
+    with np.errstate(all="ignore"):
+        for _ in range(steps):
+            wx, wy, _free = _field(k, centers, r2, wall, goal, px, py)
+            norm = np.hypot(wx, wy)
+            scale = np.minimum(h, norm) / np.maximum(norm, 1e-300)
+            nx, ny = px - scale * wx, py - scale * wy
+            ok = _field(k, centers, r2, wall, goal, nx, ny)[2]
+            px = np.where(ok, nx, px)
+            py = np.where(ok, ny, py)
+            h = np.where(ok, h, 0.5 * h)
+    far = np.hypot(px - goal[0], py - goal[1]) > 2.0 * spacing_m
+    found = []
+    for x, y in zip(px[far], py[far]):
+        q = np.array((x, y, goal[2]))
+        for _ in range(30):  # Newton on w = 0
+            t = nf.descent_terms(q)
+            w = np.array(t[1:3])
+            D = np.array(((t[4], t[5]), (t[7], t[8])))
+            try:
+                step = np.linalg.solve(D, w)
+            except np.linalg.LinAlgError:
+                break
+            if not nf.is_free(q - np.append(step, 0.0)):
+                break
+            q[:2] -= step
+            if np.hypot(*step) < 1e-12:
+                break
+        t = nf.descent_terms(q)
+        if not nf.is_free(q) or np.hypot(t[1], t[2]) > 1e-6:
+            # Not converged: where the flow ended is a minimum of psi on the grid's
+            # scale anyway (the flow stops only near a minimum).
+            q = np.array((x, y, goal[2]))
+            t = nf.descent_terms(q)
+        D = np.array(((t[4], t[5]), (t[7], t[8])))
+        # At a critical point D = (gamma/k) Hess psi: symmetric, same inertia.
+        if np.linalg.eigvalsh(0.5 * (D + D.T)).min() > 0.0:
+            if all(math.hypot(q[0] - a, q[1] - b) > spacing_m for a, b in found):
+                found.append((float(q[0]), float(q[1])))
+    return found
+
+
+def certified_k(
+    workspace: Workspace,
+    goal: Sequence[float],
+    robot_radius: float,
+    *,
+    allow_blocked_passages: bool = False,
+    ladder: Sequence[float] = K_LADDER,
+) -> float:
+    """The smallest exponent k of `ladder` for which :func:`spurious_minima` finds no
+    minimum of psi but the goal (cached per world and goal; the heading does not
+    matter: psi's theta part is the convex k ln of a sum with the heading error).
+    Raises ValueError when no k of the ladder passes."""
+    key = (
+        workspace.center,
+        workspace.radius,
+        tuple((ob.center, ob.radius) for ob in workspace.obstacles),
+        (float(goal[0]), float(goal[1])),
+        float(robot_radius),
+        bool(allow_blocked_passages),
+        tuple(float(k) for k in ladder),
+    )
+    return _certified_k(key)
+
+
+@functools.lru_cache(maxsize=4096)
+def _certified_k(key) -> float:
+    center, radius, obstacles, goal, robot_radius, blocked, ladder = key
+    ws = Workspace(center, radius, tuple(CircularObstacle(c, r) for c, r in obstacles))
+    for k in ladder:
+        nf = NavigationFunction(
+            ws,
+            (goal[0], goal[1], 0.0),
+            robot_radius,
+            k=k,
+            heading_weight=0.0,
+            allow_blocked_passages=blocked,
+        )
+        if not spurious_minima(nf):
+            return float(k)
+    raise ValueError(
+        f"navigation: no k in {list(ladder)} leaves psi free of minima besides the "
+        f"goal {_fmt_pt(goal)} in this workspace"
+    )
