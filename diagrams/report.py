@@ -59,7 +59,8 @@ SCENARIO_FILES = {
     "speed against the no-load speed, time on the back-EMF limit, torque "
     "above what the motor gives), rest after the goal (settle_after_goal_s), "
     "faults with their kinds and when and where they struck, how the run "
-    "ended (duration, at_rest, interrupted), allocation, diagnosis "
+    "ended (duration, at_rest, interrupted), allocation, navigation (the "
+    "law) and navigation_k (its fault-free exponent k), diagnosis "
     "(source, isolated_wheels, isolation_time_s), wall-clock time and "
     "real-time factor; with the camera its estimate errors and detection "
     "rate",

@@ -12,6 +12,7 @@ from systems.control.navigation_controller import (
     NavigationFunctionController,
 )
 from systems.control.navigation_function import CircularObstacle, Workspace
+from systems.model.angles import wrap_angle
 from systems.model.mecanum_model import MecanumModel
 from systems.model.parameters import YoubotParameters
 
@@ -190,3 +191,160 @@ def test_bad_gains_and_start_are_clear_errors():
         controller(config=ControllerConfig(one_fault=GainSet(1.2, 9.0, -1.0)))
     with pytest.raises(ValueError, match="obstacle"):
         controller().check_start((0.4, 0.2, 0.0))
+
+
+# ----------------------------------------------------------- certified law
+def certified(config=None, workspace=WORKSPACE, goal=GOAL, **kwargs):
+    """The certified law, uncapped, with the thesis's allocation."""
+    config = config or ControllerConfig()
+    config.navigation = "certified"
+    config.max_speed_mps = 1e9
+    config.max_wheel_speed_fraction = 1e9
+    config.allocation = "thesis"
+    return NavigationFunctionController(MODEL, workspace, goal, config, **kwargs)
+
+
+def certified_velocity(nf, rate, pose, v, h=1e-6):
+    """u_d = -(rate / 2) J_I^T (gamma_d / k) grad psi, grad psi by central
+    differences of psi (independent of descent_terms), and its rate along
+    the motion by central differences of that."""
+    q_dot = J_I(pose[2]) @ v
+
+    def u_d_at(s):
+        q = pose + s * q_dot
+        grad_psi = np.array(
+            [(nf.psi(q + d) - nf.psi(q - d)) / (2 * h) for d in h * np.eye(3)]
+        )
+        gamma = (q[0] - nf.goal[0]) ** 2 + (q[1] - nf.goal[1]) ** 2
+        gamma += nf.heading_weight * wrap_angle(q[2] - nf.goal[2]) ** 2
+        return -0.5 * rate * J_I(q[2]).T @ (gamma / nf.k * grad_psi)
+
+    return u_d_at(0.0), (u_d_at(1e-4) - u_d_at(-1e-4)) / 2e-4
+
+
+@pytest.mark.parametrize("faulty", [(), (0,), (2,)])
+def test_certified_lyapunov_derivative_in_roll_mode(rng, faulty):
+    # L = phi + |V - u_d|^2 / 2 decreases as -(rate/2) c |w|^2 - K |e_v|^2,
+    # with grad phi = c w (module docstring).
+    config = ControllerConfig(saddle_speed_mps=0.0)
+    ctrl = certified(config)
+    gains = config.nominal if not faulty else config.one_fault
+    nf = ctrl.navigation_function(len(faulty))
+    assert nf.k == ctrl.navigation_function(0).k  # one k for every fault state
+    for pose, v in random_states(rng, nf):
+        tau = ctrl.compute_torques(pose, v, faulty)
+        v_dot = MODEL.roll_mode_acceleration(v, tau)
+        grad = nf.gradient(pose)
+        u_d, u_d_dot = certified_velocity(nf, config.arrival_rate_per_s, pose, v)
+        e = v - u_d
+        L_dot = grad @ (J_I(pose[2]) @ v) + e @ (v_dot - u_d_dot)
+        t = nf.descent_terms(pose)
+        w = np.array(t[1:4])
+        expected = -0.5 * config.arrival_rate_per_s * t[0] * w @ w - gains.K * e @ e
+        assert L_dot == pytest.approx(expected, rel=1e-4, abs=1e-7)
+
+
+def roll_mode_run(ctrl, pose, duration_s, faulty=()):
+    """The reduced roll-mode dynamics under the controller's zero-order-held
+    torques (RK4, 4 steps per period): poses and body velocities per period."""
+    dt = ctrl._config.period_s / 4
+    pose, v = np.array(pose, dtype=float), np.zeros(3)
+    poses, velocities = [pose.copy()], [v.copy()]
+
+    def f(x, tau):
+        return np.concatenate(
+            (J_I(x[2]) @ x[3:], MODEL.roll_mode_acceleration(x[3:], tau))
+        )
+
+    for _ in range(round(duration_s / ctrl._config.period_s)):
+        tau = ctrl.compute_torques(pose, v, faulty)
+        x = np.concatenate((pose, v))
+        for _ in range(4):
+            k1 = f(x, tau)
+            k2 = f(x + dt / 2 * k1, tau)
+            k3 = f(x + dt / 2 * k2, tau)
+            k4 = f(x + dt * k3, tau)
+            x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        pose, v = x[:3], x[3:]
+        poses.append(pose.copy())
+        velocities.append(v.copy())
+    return np.array(poses), np.array(velocities)
+
+
+def test_certified_lyapunov_function_does_not_increase_along_a_run():
+    config = ControllerConfig(saddle_speed_mps=0.0)
+    ctrl = certified(config)
+    nf = ctrl.navigation_function(0)
+    poses, velocities = roll_mode_run(ctrl, (0.5, 1.0, 0.0), 12.0)
+    rate = config.arrival_rate_per_s
+    L = []
+    for q, v in zip(poses, velocities, strict=True):
+        t = nf.descent_terms(q)
+        c, s = math.cos(q[2]), math.sin(q[2])
+        u_d = -0.5 * rate * np.array((c * t[1] + s * t[2], -s * t[1] + c * t[2], t[3]))
+        L.append(nf.value(q) + 0.5 * np.sum((v - u_d) ** 2))
+    L = np.array(L)
+    # Non-increasing up to the zero-order hold's O(period^2) per step.
+    assert np.diff(L).max() <= 1e-6 * L[0]
+    assert L[-1] < 1e-3 * L[0]
+    assert np.hypot(*(poses[-1, :2] - GOAL[:2])) < 0.02
+    assert all(nf.clearance(q) > 0 for q in poses)
+
+
+# One obstacle between the goal and a start on the line through both and the
+# wall's centre: by symmetry the descent flow from the start runs into the
+# saddle of psi behind the obstacle.
+SADDLE_WORLD = Workspace((0.0, 0.0), 2.5, (CircularObstacle((0.0, 0.0), 0.3),))
+SADDLE_GOAL = (1.5, 0.0, 0.0)
+SADDLE_START = (-1.6, 0.0, 0.0)
+
+
+def test_a_start_on_the_saddle_line_leaves_the_saddle():
+    stuck = certified(
+        ControllerConfig(saddle_speed_mps=0.0),
+        workspace=SADDLE_WORLD,
+        goal=SADDLE_GOAL,
+    )
+    poses, _ = roll_mode_run(stuck, SADDLE_START, 15.0)
+    # Without the push the robot stays on the axis (but for rounding in the
+    # allocation) and stops at the saddle: a critical point of psi (w = 0)
+    # with a negative curvature across.
+    assert np.abs(poses[:, 1]).max() < 1e-6
+    nf = stuck.navigation_function(0)
+    t = nf.descent_terms(poses[-1])
+    assert np.hypot(t[1], t[2]) < 1e-3
+    assert t[8] < 0.0  # d w_y / d y
+    assert np.hypot(*(poses[-1, :2] - SADDLE_GOAL[:2])) > 1.5
+
+    ctrl = certified(workspace=SADDLE_WORLD, goal=SADDLE_GOAL)
+    poses, _ = roll_mode_run(ctrl, SADDLE_START, 25.0)
+    assert np.hypot(*(poses[-1, :2] - SADDLE_GOAL[:2])) < 0.02
+    assert all(nf.clearance(q) > 0 for q in poses)
+
+
+def test_the_saddle_push_never_opposes_the_descent(rng):
+    ctrl = certified(workspace=SADDLE_WORLD, goal=SADDLE_GOAL)
+    for _ in range(200):
+        w0, w1 = rng.normal(scale=0.05, size=2)
+        a, b, d = rng.normal(size=3)
+        push = ctrl._saddle_push(w0, w1, a, b, d, w0 * w0 + w1 * w1)
+        lam = np.linalg.eigvalsh([[a, b], [b, d]]).min()
+        if lam >= 0:
+            assert push is None
+            continue
+        if push is None:
+            continue
+        assert w0 * push[0] + w1 * push[1] <= 0.0
+        # Along the negative eigen-direction.
+        p = np.array(push)
+        M = np.array([[a, b], [b, d]])
+        np.testing.assert_allclose(M @ p, lam * p, atol=1e-9)
+
+
+def test_bad_navigation_is_a_clear_error():
+    with pytest.raises(ValueError, match="controller.navigation"):
+        controller(config=ControllerConfig(navigation="rk"))
+    with pytest.raises(ValueError, match="controller.arrival_rate_per_s"):
+        controller(config=ControllerConfig(arrival_rate_per_s=0.0))
+    with pytest.raises(ValueError, match="controller.saddle_speed_mps"):
+        controller(config=ControllerConfig(saddle_speed_mps=-1.0))

@@ -14,9 +14,12 @@ import numpy as np
 import pytest
 
 from systems.control.navigation_function import (
+    K_LADDER,
     CircularObstacle,
     NavigationFunction,
     Workspace,
+    certified_k,
+    spurious_minima,
 )
 from systems.model.angles import wrap_angle
 
@@ -494,3 +497,111 @@ def test_notes_kinematic_flow_reaches_goal_without_approaching_obstacles():
             break
     assert t_reach is not None and 20.0 < t_reach < 40.0
     assert min_clear >= c0 - 1e-9
+
+
+# ----------------------------------------------------------------- log form, k
+@pytest.mark.parametrize("heading_weight", [1.0, 0.0])
+@pytest.mark.parametrize("k", [2.0, 8.0, 40.0])
+def test_descent_field_is_scaled_gradient_of_psi(k, heading_weight):
+    # w = (gamma_d / k) grad psi and its Jacobian, against central differences of
+    # psi (finite even where phi's own gradient underflows, k = 40).
+    nf = thesis_nf(k=k, heading_weight=heading_weight)
+    for q in random_free_points(15, seed=7):
+        t = nf.descent_terms(q)
+        w = np.array(t[1:4])
+        gamma = float(np.sum((q[:2] - GOAL[:2]) ** 2))
+        gamma += heading_weight * wrap_angle(q[2] - GOAL[2]) ** 2
+        grad_psi = finite_difference(central_gradient, nf.psi, q, 1e-3)
+        assert rel_err(w, gamma / k * grad_psi) < 1e-6
+
+        def field(p, i):
+            return nf.descent_terms(p)[1 + i]
+
+        D = np.array([[t[4], t[5], t[6]], [t[7], t[8], t[9]], [0.0, 0.0, t[10]]])
+        D_fd = np.array(
+            [
+                finite_difference(central_gradient, lambda p, i=i: field(p, i), q, 1e-3)
+                for i in range(3)
+            ]
+        )
+        assert rel_err(D, D_fd) < 1e-6
+
+
+@pytest.mark.parametrize("k", [1.2, 2.0, 4.0])
+def test_phi_gradient_is_c_times_the_descent_field(k):
+    nf = thesis_nf(k=k)
+    for q in random_free_points(15, seed=8):
+        t = nf.descent_terms(q)
+        assert t[0] > 0.0
+        assert rel_err(t[0] * np.array(t[1:4]), nf.gradient(q)) < 1e-10
+
+
+def test_descent_field_at_the_goal_is_twice_the_offset():
+    nf = thesis_nf(k=6.0)
+    t = nf.descent_terms(GOAL)
+    assert t[1:4] == (0.0, 0.0, 0.0)
+    assert nf.psi(GOAL) == -math.inf
+    # Near the goal w -> 2 (q - q_g): the obstacles' term carries gamma_d.
+    q = np.array(GOAL) + [1e-4, -2e-4, 3e-4]
+    w = np.array(nf.descent_terms(q)[1:4])
+    assert rel_err(w, 2.0 * (q - GOAL)) < 1e-3
+
+
+def _descend(nf, start):
+    """Where plain descent along w (steps of at most 1 cm, shorter where |w| is
+    small; independent of spurious_minima's flow) ends."""
+    q = np.array(start, dtype=float)
+    for _ in range(4000):
+        w = np.array(nf.descent_terms(q)[1:3])
+        step = 0.01 * w / max(np.hypot(*w), 1e-12) * min(1.0, np.hypot(*w))
+        q[:2] -= step
+    return q
+
+
+# An obstacle between the goal and two small ones flanking the space behind it: at
+# k = 2 psi has a minimum behind it, on the symmetry axis.
+TRAP = Workspace(
+    (0.0, 0.0),
+    2.5,
+    (
+        CircularObstacle((0.5, 0.0), 0.6),
+        CircularObstacle((-0.3, 1.55), 0.2),
+        CircularObstacle((-0.3, -1.55), 0.2),
+    ),
+)
+TRAP_GOAL = (1.8, 0.0, 0.0)
+
+
+def test_k_two_has_a_spurious_minimum_that_the_certified_k_removes():
+    low = NavigationFunction(TRAP, TRAP_GOAL, ROBOT_RADIUS, k=2.0, heading_weight=0)
+    found = spurious_minima(low)
+    assert len(found) == 1
+    x, y = found[0]
+    assert x < -1.0 and abs(y) < 1e-9
+    t = low.descent_terms((x, y, 0.0))
+    assert np.hypot(t[1], t[2]) < 1e-6  # a critical point
+    H = finite_difference(central_hessian, low.psi, np.array([x, y, 0.0]), 1e-3)
+    assert np.linalg.eigvalsh(H[:2, :2]).min() > 0.0  # a minimum
+    # An independent descent from beside it ends there too.
+    q = _descend(low, (x + 0.1, y + 0.1, 0.0))
+    assert np.hypot(q[0] - x, q[1] - y) < 0.02
+
+    k = certified_k(TRAP, TRAP_GOAL, ROBOT_RADIUS)
+    assert k > 2.0 and k in K_LADDER
+    nf = NavigationFunction(TRAP, TRAP_GOAL, ROBOT_RADIUS, k=k, heading_weight=0.0)
+    assert spurious_minima(nf) == []
+    # From the old trap the descent now reaches the goal.
+    q = _descend(nf, (x + 0.1, y + 0.1, 0.0))
+    assert np.hypot(q[0] - TRAP_GOAL[0], q[1] - TRAP_GOAL[1]) < 0.02
+
+
+def test_certified_k_of_an_empty_disc_is_the_smallest():
+    ws = Workspace((0.0, 0.0), 2.5, ())
+    assert certified_k(ws, (0.5, 0.5), ROBOT_RADIUS) == K_LADDER[0]
+    # Cached per world and goal: the same object back.
+    assert certified_k(ws, (0.5, 0.5), ROBOT_RADIUS) == K_LADDER[0]
+
+
+def test_certified_k_without_a_passing_k_is_a_clear_error():
+    with pytest.raises(ValueError, match="navigation: no k in"):
+        certified_k(TRAP, TRAP_GOAL[:2], ROBOT_RADIUS, ladder=(1.0, 2.0))

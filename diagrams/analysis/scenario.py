@@ -190,8 +190,8 @@ def summarize_scenario(scenario: ScenarioConfig, logs: Logs) -> dict:
     """summary.json of a run: goal, clearance, torques, friction, slip,
     motors (wheel speeds against the motor curve), rest after the goal,
     faults (with their kinds, and when and where they struck), how the run
-    ended, allocation and diagnosis (and the camera's accuracy when it
-    closed the loop): the keys of `RUN_END_AND_STRIKE_KEYS` among them.
+    ended, allocation, the navigation law and its fault-free k, diagnosis
+    (and the camera's accuracy when it closed the loop): the keys of `RUN_END_AND_STRIKE_KEYS` among them.
     Every figure is over the logs, i.e. the simulated time actually run
     (`sim_time_s`, less than duration_s when the run ended at rest).
     `wall_time_s` and `realtime_factor` are the run's wall-clock record."""
@@ -239,6 +239,8 @@ def summarize_scenario(scenario: ScenarioConfig, logs: Logs) -> dict:
             **_strike_keys(fault_strike(sc, logs)),
         },
         "allocation": sc.controller_config().allocation,
+        "navigation": sc.controller_config().navigation,
+        "navigation_k": nf.k,
         "diagnosis": diagnosis_summary(sc, logs),
         **(camera_summary(logs) if "camera_pose" in logs else {}),
     }

@@ -45,6 +45,42 @@ controller tracks position on that constraint, like a two-fault case.
 A wheel with effectiveness e in (0, 1) (``wheel_effectiveness``) counts as
 healthy with e times its torque.
 
+The certified law (`navigation: certified`) keeps that structure and
+changes the velocity demand only:
+
+    w       = (gamma_d / k) grad psi = grad gamma_d - (gamma_d / k) grad ln beta,
+    u_d     = -(rate / 2) J_I^T w  (+ a saddle push, below)
+    u_d_dot = -(rate / 2) (dJ_I^T/dt w + J_I^T (dw/dq) q_dot)
+    V_dot*  = u_d_dot - J_I^T grad phi - K e_v,     grad phi = c w,
+
+with psi = k ln(gamma_d) - ln(beta), c = beta (gamma_d^k + beta)^(-1-1/k)
+> 0 and rate = `arrival_rate_per_s`. k is the world's and goal's certified
+exponent (navigation_function.certified_k: the smallest k of a ladder for
+which a dense check finds no minimum of psi but the goal), the same in
+every fault state; the gain schedule keeps its K. w is evaluated without
+any power of gamma_d (no floating-point plateau for large k): it equals
+2 (q - q_g) at the goal (so u_d ~ -rate (q - q_g) there: exponential
+arrival, no creep), approaches grad gamma_d away from the obstacles, and
+vanishes only at the goal and at psi's saddles. The same Lyapunov function
+L = phi + |e_v|^2 / 2 gives, in roll mode,
+
+    L_dot = grad phi . J_I (u_d + e_v) + e_v . (V_dot - u_d_dot)
+          = c w . J_I u_d - K |e_v|^2 = -(rate / 2) c |w|^2 - K |e_v|^2 <= 0
+
+(J_I is a rotation; the speed caps scale u_d by s in (0, 1] with u_d_dot
+scaled consistently, which multiplies the first term by s). L decreases
+until w = 0 and e_v = 0; w = 0 is the goal or a saddle of psi (no other
+minimum, by the certification), whose stable manifold has measure zero.
+A robot that starts on it (or slows near a saddle) is pushed off: where
+|w| < `saddle_field_m` farther than `saddle_goal_distance_m` from the goal,
+and the symmetric part of dw/dp (at a critical point (gamma_d / k) Hess psi)
+has a negative eigenvalue with eigenvector v, u_d gains the world velocity
+-sign(w . v) v `saddle_speed_mps` (1 - |w| / saddle_field_m). Its product
+with w is <= 0, so the push adds c w . push <= 0 to L_dot: it never makes
+L rise (its own rate is left out of u_d_dot, a bounded error the velocity
+loop absorbs). The diagonal pairs' steering, the locked wheel's constraint
+map and the speed caps act on this u_d exactly as on the thesis's.
+
 The demand is a generalized force on task rows T, C tau = s T M_m a* +
 T B_m(v), allocated either as in the thesis (the least-squares torques,
 scaled as a whole to the torque limit: `allocation: thesis`) or within the
@@ -159,8 +195,8 @@ class ControllerConfig:
     friction_margin: float = 0.1
     #: Navigation law: "thesis" (u_d = -k_NF J^T grad phi with the gain
     #: schedule's k) or "certified" (k chosen per world and goal so that phi
-    #: has no minimum but the goal, u_d along the log form's descent field;
-    #: see the module docstring).
+    #: has no minimum but the goal, u_d along the log form's descent field,
+    #: saddles left; systems/control/navigation_controller.py).
     navigation: str = "thesis"
     #: Certified law: u_d = -(arrival_rate / 2) J^T w, i.e. -arrival_rate
     #: (q - q_g) near the goal [1/s] (then capped by the speed limits).
@@ -619,6 +655,8 @@ class NavigationFunctionController(LeafSystem):
             vx, vy, norm = 1.0, 0.0, 1.0
         cfg = self._config
         speed = cfg.saddle_speed_mps * (1.0 - math.sqrt(m2) / cfg.saddle_field_m)
+        if not speed > 0.0:
+            return None
         if w0 * vx + w1 * vy >= 0.0:
             speed = -speed
         return speed * vx / norm, speed * vy / norm

@@ -582,27 +582,28 @@ class NavigationFunction:
 # ---------------------------------------------------------------------- certification
 def _field(k, centers, r2, wall, goal, px, py):
     """The position part of :meth:`NavigationFunction.descent_terms`' w at the points
-    (px, py) (arrays), and ln beta (nan outside the free space)."""
+    (px, py) (arrays), and the clearance to the inflated boundaries (<= 0: not
+    free)."""
     wx, wy, w2 = wall
     ax, ay = px - wx, py - wy
     f = w2 - ax * ax - ay * ay
     bx, by = -2.0 * ax / f, -2.0 * ay / f
-    free = f > 0.0
-    for (cx, cy), rr in zip(centers, r2):
+    clear = math.sqrt(w2) - np.hypot(ax, ay)
+    for (cx, cy), rr in zip(centers, r2, strict=True):
         ax, ay = px - cx, py - cy
         f = ax * ax + ay * ay - rr
-        free &= f > 0.0
+        clear = np.minimum(clear, np.hypot(ax, ay) - math.sqrt(rr))
         bx += 2.0 * ax / f
         by += 2.0 * ay / f
     dx, dy = px - goal[0], py - goal[1]
     t = (dx * dx + dy * dy) / k
-    return 2.0 * dx - t * bx, 2.0 * dy - t * by, free
+    return 2.0 * dx - t * bx, 2.0 * dy - t * by, clear
 
 
 def spurious_minima(nf: NavigationFunction, spacing_m: float = 0.05, steps: int = 800):
     """Local minima of psi (position only) other than the goal, found by a dense check:
-    the descent flow p <- p - h w / |w| (step h <= spacing/2, halved where it would
-    leave the free space) from every point of a square grid of `spacing_m` over the
+    the descent flow p <- p - h w / |w| (step h <= spacing/2 and <= half the
+    clearance, halved where it would leave the free space) from every point of a square grid of `spacing_m` over the
     free space; every end point farther than 2 spacings from the goal is refined by
     Newton steps on w and kept if its Hessian of psi is positive definite (a minimum;
     saddles, whose basins are thin, are not).  Returns a list of (x, y)."""
@@ -615,16 +616,18 @@ def spurious_minima(nf: NavigationFunction, spacing_m: float = 0.05, steps: int 
     axis = np.arange(-reach, reach + spacing_m, spacing_m)
     px, py = np.meshgrid(axis + ws.center[0], axis + ws.center[1])
     px, py = px.ravel(), py.ravel()
-    keep = _field(k, centers, r2, wall, goal, px, py)[2]
-    px, py = px[keep], py[keep]
-    h = np.full(px.shape, 0.5 * spacing_m)
     with np.errstate(all="ignore"):
+        keep = _field(k, centers, r2, wall, goal, px, py)[2] > 0.0
+        px, py = px[keep], py[keep]
+        h = np.full(px.shape, 0.5 * spacing_m)
         for _ in range(steps):
-            wx, wy, _free = _field(k, centers, r2, wall, goal, px, py)
+            wx, wy, clear = _field(k, centers, r2, wall, goal, px, py)
             norm = np.hypot(wx, wy)
-            scale = np.minimum(h, norm) / np.maximum(norm, 1e-300)
+            # At most half the clearance: the flow cannot jump a thin passage.
+            length = np.minimum(np.minimum(h, norm), 0.5 * clear)
+            scale = length / np.maximum(norm, 1e-300)
             nx, ny = px - scale * wx, py - scale * wy
-            ok = _field(k, centers, r2, wall, goal, nx, ny)[2]
+            ok = _field(k, centers, r2, wall, goal, nx, ny)[2] > 0.0
             px = np.where(ok, nx, px)
             py = np.where(ok, ny, py)
             h = np.where(ok, h, 0.5 * h)
