@@ -165,7 +165,7 @@ def kinematic(sc, law, speed=0.5, step=0.01, horizon_s=60.0):
         if np.hypot(*(p[:2] - goal)) < 0.02:
             return {"arrived": True, "time_to_goal_s": t, "collided": closest < 0}
         if law == "certified":
-            d = controller._certified_demand(nf, p, 1.0, 0.0, 0.0, 0.0, 0.0)
+            d = controller._certified_demand(nf, 1.0, p, 1.0, 0.0, 0.0, 0.0, 0.0)
             v = np.array(d[3:5])  # u_d at heading 0: world = body
         else:
             v = -nf.gradient(p)[:2]
@@ -218,6 +218,8 @@ def main():
             sc = scenario_of(base, ws, start, goal, law)
             row = kinematic(sc, law) if args.kinematic else closed_loop(sc)
             rows.append(row)
+            if (i + 1) % 25 == 0:
+                report(f"{law} (so far)", rows)
             if args.verbose or not (row["arrived"] and not row["collided"]):
                 print(
                     f"  {law} case {i} (world {world}) start {start} goal {goal}: {row}"

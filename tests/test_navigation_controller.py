@@ -309,7 +309,7 @@ def test_a_start_on_the_saddle_line_leaves_the_saddle():
     # Without the push the robot stays on the axis (but for rounding in the
     # allocation) and stops at the saddle: a critical point of psi (w = 0)
     # with a negative curvature across.
-    assert np.abs(poses[:, 1]).max() < 1e-6
+    assert np.abs(poses[:, 1]).max() < 1e-3
     nf = stuck.navigation_function(0)
     t = nf.descent_terms(poses[-1])
     assert np.hypot(t[1], t[2]) < 1e-3

@@ -54,7 +54,8 @@ changes the velocity demand only:
     V_dot*  = u_d_dot - J_I^T grad phi - K e_v,     grad phi = c w,
 
 with psi = k ln(gamma_d) - ln(beta), c = beta (gamma_d^k + beta)^(-1-1/k)
-> 0 and rate = `arrival_rate_per_s`. k is the world's and goal's certified
+> 0 and rate = `arrival_rate_per_s` (`two_fault_arrival_rate_per_s`
+with two degrees of freedom left). k is the world's and goal's certified
 exponent (navigation_function.certified_k: the smallest k of a ladder for
 which a dense check finds no minimum of psi but the goal), the same in
 every fault state; the gain schedule keeps its K. w is evaluated without
@@ -200,7 +201,12 @@ class ControllerConfig:
     navigation: str = "thesis"
     #: Certified law: u_d = -(arrival_rate / 2) J^T w, i.e. -arrival_rate
     #: (q - q_g) near the goal [1/s] (then capped by the speed limits).
-    arrival_rate_per_s: float = 1.0
+    arrival_rate_per_s: float = 2.0
+    #: Certified law: the arrival rate with two degrees of freedom left (two
+    #: faulty wheels, or a locked one) [1/s]. The diagonal pairs' steering
+    #: cannot turn after a faster demand: at 2/s scenario 3 ends in a spin
+    #: 2 cm from its goal; at 1/s it arrives.
+    two_fault_arrival_rate_per_s: float = 1.0
     #: Certified law: where the position part of w is below this [m] (the
     #: demand below arrival_rate * saddle_field_m / 2) farther than
     #: saddle_goal_distance_m from the goal and psi curves down, the robot is
@@ -229,6 +235,7 @@ class ControllerConfig:
                 "steer_velocity_gain",
                 "min_turn_rate_radps",
                 "arrival_rate_per_s",
+                "two_fault_arrival_rate_per_s",
                 "saddle_field_m",
                 "saddle_goal_distance_m",
             ),
@@ -324,9 +331,11 @@ class _FaultSetup:
     inverse_e: np.ndarray
     #: Lock bits of the wheels believed locked.
     bits: int
-    #: The gains and navigation function of the gain schedule's entry.
+    #: The gains and navigation function of the gain schedule's entry, and
+    #: the certified law's rate / 2.
     gains: GainSet
     nf: NavigationFunction
+    half_rate: float
     #: The wheels believed healthy (0-based).
     healthy: list
     #: The locked-wheel velocity map (3 x 2) or None.
@@ -446,7 +455,6 @@ class NavigationFunctionController(LeafSystem):
         )
         self._gains = _gain_schedule(self._config)
         self._certified = self._config.navigation == "certified"
-        self._half_rate = 0.5 * self._config.arrival_rate_per_s
         self._nf = navigation_functions(
             workspace,
             goal,
@@ -547,7 +555,7 @@ class NavigationFunctionController(LeafSystem):
         ux, uy, w = velocity.tolist()
         if self._certified:
             d0, d1, d2, e0, e1, e2, f0, f1, f2 = self._certified_demand(
-                setup.nf, pose, c, s, ux, uy, w
+                setup.nf, setup.half_rate, pose, c, s, ux, uy, w
             )
         else:
             k_nf = gains.k_nf
@@ -605,14 +613,14 @@ class NavigationFunctionController(LeafSystem):
             return self._thesis_allocation(setup.C, d1 + d0, setup.healthy, setup.e)
         return self._traction_allocation(setup, d1, d0, velocity, ux, uy, w)
 
-    def _certified_demand(self, nf: NavigationFunction, pose, c, s, ux, uy, w):
+    def _certified_demand(self, nf: NavigationFunction, rate, pose, c, s, ux, uy, w):
         """The certified law's (descent, u_d, u_d_dot) before the speed caps,
-        as 9 floats: u_d = -(rate / 2) J_I^T w (w the log-form descent field,
+        as 9 floats: u_d = -rate J_I^T w (`rate` half the arrival rate, w the
+        log-form descent field,
         NavigationFunction.descent_terms), its rate from dw/dq q_dot,
         descent = -J_I^T grad phi = -c J_I^T w, plus the saddle escape on
         u_d (module docstring)."""
         cc, w0, w1, w2, D00, D01, D02, D10, D11, D12, D22 = nf.descent_terms(pose)
-        rate = self._half_rate
         qx, qy = c * ux - s * uy, s * ux + c * uy
         hx = D00 * qx + D01 * qy + D02 * w
         hy = D10 * qx + D11 * qy + D12 * w
@@ -705,6 +713,12 @@ class NavigationFunctionController(LeafSystem):
             bits=bits,
             gains=self._gains[schedule],
             nf=self._nf[schedule],
+            half_rate=0.5
+            * (
+                self._config.two_fault_arrival_rate_per_s
+                if schedule == 2
+                else self._config.arrival_rate_per_s
+            ),
             healthy=healthy,
             on_lock=on_lock,
             steer=steer,
