@@ -75,6 +75,7 @@ def workspace_figure(scenario: ScenarioConfig, logs: Logs) -> Figure:
         scenario.start,
         fault_position(scenario, logs),
         title=f"{scenario.name}: path ({reached})",
+        log_form=scenario.controller_config().navigation == "certified",
     )
     # Below the map, off the path.
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.09), fontsize=8, ncol=3)

@@ -333,11 +333,14 @@ def plot_workspace(
     *,
     grid: int = 161,
     filled: bool = True,
+    log_form: bool = False,
 ):
     """Workspace wall, obstacles, the navigation function's level sets at
     the goal heading on a `grid` x `grid` raster (`filled`, with a colour
     bar, or lines), goal, start, path and the fault instant (thesis figures
-    5-2, 5-3, 5-7, 5-16, 5-20)."""
+    5-2, 5-3, 5-7, 5-16, 5-20). `log_form`: the level sets of
+    psi = k ln(gamma) - ln(beta) instead (the same critical points; phi is
+    a plateau near 1 for a large k), at its 5-95 % quantiles."""
     ws, goal = nf.workspace, nf.goal
     xs = np.linspace(ws.center[0] - ws.radius, ws.center[0] + ws.radius, grid)
     ys = np.linspace(ws.center[1] - ws.radius, ws.center[1] + ws.radius, grid)
@@ -345,8 +348,23 @@ def plot_workspace(
     for a, y in enumerate(ys):
         for b, x in enumerate(xs):
             if nf.is_free((x, y, goal[2])):
-                phi[a, b] = nf.value((x, y, goal[2]))
-    if filled:
+                q = (x, y, goal[2])
+                phi[a, b] = nf.psi(q) if log_form else nf.value(q)
+    if log_form:
+        finite = phi[np.isfinite(phi)]
+        levels = np.unique(np.quantile(finite, np.linspace(0.05, 0.95, 21)))
+        phi = np.clip(phi, levels[0], levels[-1])
+        if filled:
+            contour = ax.contourf(xs, ys, phi, levels=levels, cmap="viridis", alpha=0.8)
+            ax.figure.colorbar(
+                contour,
+                ax=ax,
+                shrink=0.8,
+                label=rf"$\psi = k \ln\gamma - \ln\beta$, k = {nf.k:g} (heading at goal)",
+            )
+        else:
+            ax.contour(xs, ys, phi, levels=levels, linewidths=0.6, cmap="viridis")
+    elif filled:
         contour = ax.contourf(
             xs, ys, phi, levels=np.linspace(0, 1, 21), cmap="viridis", alpha=0.8
         )
