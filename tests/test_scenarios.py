@@ -71,6 +71,20 @@ def test_shipped_scenarios_reach_their_goals(name):
         assert summary["time_to_goal_s"] == pytest.approx(23.8, rel=0.2)
 
 
+@pytest.mark.parametrize("name", ["scenario1", "scenario2", "scenario3", "lab"])
+def test_shipped_scenarios_reach_their_goals_with_the_certified_law(name):
+    scenario = load_scenario(name)
+    scenario.controller = ControllerConfig(navigation="certified")
+    scenario.stop_at_rest_s = 2.0
+    summary = simulate(scenario.validate())
+    check_acceptance(summary)
+    assert summary["navigation"] == "certified"
+    assert summary["navigation_k"] == scenario.navigation_function(2).k
+    assert summary["final_position_error_m"] <= 0.02
+    if name != "scenario3":
+        assert summary["final_heading_error_rad"] <= 0.035
+
+
 def test_the_thesis_allocation_slips_in_scenario1():
     # The thesis reports slip in scenario 1; its allocation (least squares,
     # friction ignored) reproduces it, the traction-aware one does not.
@@ -243,6 +257,9 @@ def test_scenario_validation_names_the_problem(tmp_path):
         "[{wheel: 1, kind: partial, effectiveness: 1.5}]}\n"
     )
     with pytest.raises(ValueError, match="effectiveness"):
+        load_scenario(bad)
+    bad.write_text("name: bad\ncontroller: {navigation: rk}\n")
+    with pytest.raises(ValueError, match="controller.navigation.*thesis, certified"):
         load_scenario(bad)
     bad.write_text("name: bad\nduration: 3\n")
     with pytest.raises(ValueError, match="duration"):
