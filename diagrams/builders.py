@@ -119,6 +119,9 @@ def add_navigation_controller(
             scenario.controller_config(),
             control_heading=scenario.control_heading,
             allow_blocked_passages=scenario.workspace.allow_blocked_passages,
+            # The safety filter's latency: the camera's and the actuators' lag.
+            feedback_latency_s=scenario.actuator_time_constant_s
+            + (scenario.camera.latency_s if scenario.camera.enabled else 0.0),
         ),
     )
     controller.check_start(scenario.start)

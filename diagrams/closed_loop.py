@@ -165,6 +165,7 @@ def make_closed_loop(scenario: ScenarioConfig) -> ClosedLoop:
     }
     outputs["applied_torque"] = actuation.applied_torque
     outputs["torque_command"] = controller.GetOutputPort("torque_command")
+    outputs["safety"] = controller.GetOutputPort("safety")
     outputs["fault_state"] = source.GetOutputPort("fault_state")
     if isinstance(source, HypothesisBank):
         # The bank's evidence, for the diagnosis figure: why and when it

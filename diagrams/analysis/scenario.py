@@ -239,8 +239,25 @@ def summarize_scenario(scenario: ScenarioConfig, logs: Logs) -> dict:
             **_strike_keys(fault_strike(sc, logs)),
         },
         "allocation": sc.controller_config().allocation,
+        **safety_summary(logs),
         "diagnosis": diagnosis_summary(sc, logs),
         **(camera_summary(logs) if "camera_pose" in logs else {}),
+    }
+
+
+def safety_summary(logs: Logs) -> dict:
+    """The safety filter's share of samples where it changed the command
+    and the least barrier value [m] (None without the filter)."""
+    if "safety" not in logs:
+        return {"safety_filter_active_fraction": None, "min_barrier_m": None}
+    safety = logs["safety"]
+    values = safety[:, 1]
+    finite = np.isfinite(values)
+    if not finite.any():
+        return {"safety_filter_active_fraction": None, "min_barrier_m": None}
+    return {
+        "safety_filter_active_fraction": float((safety[:, 0] > 0.5).mean()),
+        "min_barrier_m": float(values[finite].min()),
     }
 
 

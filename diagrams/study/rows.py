@@ -90,6 +90,8 @@ SUMMARY = {
     "faults.kinds": _S,
     "faults.oracle_delay_s": _F,
     "allocation": _S,
+    "safety_filter_active_fraction": _F,
+    "min_barrier_m": _F,
     "diagnosis.source": _S,
     "diagnosis.isolated_wheels": _S,
     "diagnosis.isolation_time_s": _F,

@@ -62,18 +62,23 @@ _CHECK_SLACK = 1e-6
 #: answer, accurate to OSQP's tolerance (about 1e-5 N here), passes the
 #: check (the friction margin itself is newtons).
 _SOLVER_BACKOFF_N = 1e-3
+#: Weight of a barrier's violation (the slack, per _BARRIER_SCALE_N).
+_W_BARRIER, _BARRIER_SCALE_N = 1e8, 100.0
 
 
 class Allocation:
     """Result of :meth:`TractionAllocator.allocate`: delivered torques (4),
-    the demand's scale s in [0, 1], and whether the program was solved."""
+    the demand's scale s in [0, 1], whether the program was solved, and
+    whether a barrier row (systems.control.safety_filter) changed the
+    answer (the minimum-norm torques broke one)."""
 
-    __slots__ = ("torques", "scale", "solved")
+    __slots__ = ("torques", "scale", "solved", "filtered")
 
-    def __init__(self, torques, scale, solved):
+    def __init__(self, torques, scale, solved, filtered=False):
         self.torques = torques
         self.scale = scale
         self.solved = solved
+        self.filtered = filtered
 
 
 class TractionAllocator:
@@ -83,7 +88,9 @@ class TractionAllocator:
     (1 - friction_margin) mu_s F_N.
     """
 
-    def __init__(self, model: MecanumModel, friction_margin: float = 0.1):
+    def __init__(
+        self, model: MecanumModel, friction_margin: float = 0.1, barrier_rows: int = 0
+    ):
         if not 0.0 <= friction_margin < 1.0:
             raise ValueError(
                 f"friction_margin = {friction_margin!r} is invalid: must be in [0, 1)"
@@ -110,18 +117,18 @@ class TractionAllocator:
                 G[4 * i + 2 * k + 1, row] = -1.0
                 h[4 * i + 2 * k : 4 * i + 2 * k + 2] = limit
         self._G, self._h = G, h
-        self._prog = MathematicalProgram()
-        x = self._prog.NewContinuousVariables(NUM_WHEELS + 1, "x")  # tau, s
-        self._x = x
-        self._cost = self._prog.AddQuadraticCost(
-            np.eye(NUM_WHEELS + 1), np.zeros(NUM_WHEELS + 1), x, is_convex=True
-        )
-        self._friction = self._prog.AddLinearConstraint(
-            np.zeros((G.shape[0], NUM_WHEELS + 1)), -h, h, x
-        )
-        self._bounds = self._prog.AddBoundingBoxConstraint(
-            np.zeros(NUM_WHEELS + 1), np.ones(NUM_WHEELS + 1), x
-        )
+        #: The program (tau, s), and with barrier_rows > 0 a second one
+        #: with the barrier rows (safety filter): B tau - slack <= b,
+        #: slack >= 0, the slack heavily penalized (always feasible: the
+        #: least violation when the limits cannot meet a barrier). A sample
+        #: without barrier rows solves the first: exactly the program
+        #: without the filter.
+        self.barrier_rows = int(barrier_rows)
+        self._programs = [self._program(G.shape[0], 0)]
+        if self.barrier_rows:
+            self._programs.append(self._program(G.shape[0], self.barrier_rows))
+            #: Contact forces f -> their sum in the body frame (2 x 8).
+            self._force_sum = model.A.T[:2].copy()
         self._solver = OsqpSolver()
         self._options = SolverOptions()
         self._options.SetOption(OsqpSolver.id(), "verbose", 0)
@@ -137,6 +144,42 @@ class TractionAllocator:
             self.rolling_limit + _CHECK_SLACK,
         ) * NUM_WHEELS
         self.num_solves = 0
+
+    @staticmethod
+    def _program(friction_rows: int, barrier_rows: int) -> dict:
+        """A persistent program over x = (tau, s) (and a slack with
+        barrier rows), coefficients set per solve."""
+        prog = MathematicalProgram()
+        x = prog.NewContinuousVariables(NUM_WHEELS + 1, "x")  # tau, s
+        parts = {"prog": prog, "x": x}
+        parts["cost"] = prog.AddQuadraticCost(
+            np.eye(NUM_WHEELS + 1), np.zeros(NUM_WHEELS + 1), x, is_convex=True
+        )
+        parts["friction"] = prog.AddLinearConstraint(
+            np.zeros((friction_rows, NUM_WHEELS + 1)),
+            np.full(friction_rows, -np.inf),
+            np.zeros(friction_rows),
+            x,
+        )
+        parts["bounds"] = prog.AddBoundingBoxConstraint(
+            np.zeros(NUM_WHEELS + 1), np.ones(NUM_WHEELS + 1), x
+        )
+        if barrier_rows:
+            slack = prog.NewContinuousVariables(1, "slack")
+            prog.AddBoundingBoxConstraint(0.0, np.inf, slack)
+            prog.AddQuadraticCost(
+                np.array([[2.0 * _W_BARRIER / _BARRIER_SCALE_N**2]]),
+                np.zeros(1),
+                slack,
+                is_convex=True,
+            )
+            parts["barrier"] = prog.AddLinearConstraint(
+                np.zeros((barrier_rows, NUM_WHEELS + 2)),
+                np.full(barrier_rows, -np.inf),
+                np.full(barrier_rows, np.inf),
+                np.concatenate([x, slack]),
+            )
+        return parts
 
     # ------------------------------------------------------------ checks
     def friction_rows(self, F_tau, f0):
@@ -184,14 +227,28 @@ class TractionAllocator:
         return self._solve(C, d1, d0, F_tau, f0, lower, upper, free)
 
     def allocate_rolling(
-        self, key, C, d1, d0, velocity, lower, upper, free, locked: int = 0
+        self,
+        key,
+        C,
+        d1,
+        d0,
+        velocity,
+        lower,
+        upper,
+        free,
+        locked: int = 0,
+        barriers=None,
     ) -> Allocation:
         """:meth:`allocate` in the roll mode at body velocity `velocity` (3)
         with the wheels of lock bit mask `locked` held: the force map comes
         from the model, cached per lock mask, and the minimum-norm inverse
         per `key` (a hashable name of C and of the tuple `free` of wheels
         that take part). Allocation-light: the controller calls it at every
-        sample."""
+        sample.
+
+        `barriers` (U, bounds), U (k x 2) body directions: the rows
+        U . sum(f) <= bounds on the sum of the contact forces in R (the
+        safety filter's; needs an allocator made with barrier_rows >= k)."""
         maps = self._rolling_maps.get(locked)
         if maps is None:
             F_tau, F_bias = self.model.roll_force_map(locked)
@@ -214,11 +271,21 @@ class TractionAllocator:
         ux, uy, w = np.asarray(velocity).tolist()
         f0 = F_0 @ np.array([w * uy, w * ux, ux, uy, w])
         tau = pinv @ (d1 + d0)
-        if self.within_limits(tau, F_tau, f0, lower, upper):
-            return Allocation(np.minimum(np.maximum(tau, lower), upper), 1.0, False)
-        return self._solve(C, d1, d0, F_tau, f0, lower, upper, free)
+        rows = None
+        if barriers is not None:
+            U, bounds = barriers
+            S = self._force_sum
+            rows = (U @ (S @ F_tau), bounds - U @ (S @ f0))
+        within = self.within_limits(tau, F_tau, f0, lower, upper)
+        if rows is None or _meets(rows, tau):
+            if within:
+                return Allocation(np.minimum(np.maximum(tau, lower), upper), 1.0, False)
+            return self._solve(C, d1, d0, F_tau, f0, lower, upper, free, rows)
+        allocation = self._solve(C, d1, d0, F_tau, f0, lower, upper, free, rows)
+        allocation.filtered = True
+        return allocation
 
-    def _solve(self, C, d1, d0, F_tau, f0, lower, upper, free):
+    def _solve(self, C, d1, d0, F_tau, f0, lower, upper, free, rows=None):
         """The program's answer, or the largest scale of the exact-tracking
         line (`_line`) when that costs less: OSQP stops at its tolerance,
         and with the tracking weight far above the scale's its answer can
@@ -238,25 +305,28 @@ class TractionAllocator:
         Q[n, n] += 2.0 * _W_SCALE
         b = -2.0 * _W_TRACK * (M.T * D2) @ d0
         b[n] -= 2.0 * _W_SCALE
-        self._cost.evaluator().UpdateCoefficients(Q, b)
+        program = self._programs[0 if rows is None else 1]
+        program["cost"].evaluator().UpdateCoefficients(Q, b)
         G_tau, h = self.friction_rows(F_tau, f0)
-        self._friction.evaluator().UpdateCoefficients(
+        program["friction"].evaluator().UpdateCoefficients(
             np.hstack([G_tau, np.zeros((G_tau.shape[0], 1))]),
             np.full(h.shape, -np.inf),
             h - _SOLVER_BACKOFF_N,
         )
-        self._bounds.evaluator().set_bounds(
+        program["bounds"].evaluator().set_bounds(
             np.append(lower, 0.0), np.append(upper, 1.0)
         )
+        if rows is not None:
+            self._set_barrier_rows(program["barrier"], rows)
         self.num_solves += 1
-        result = self._solver.Solve(self._prog, None, self._options)
+        result = self._solver.Solve(program["prog"], None, self._options)
         candidates = []
         if result.is_success():
-            x = result.GetSolution(self._x)
+            x = result.GetSolution(program["x"])
             tau = np.clip(x[:n], lower, upper)
             if self.within_limits(tau, F_tau, f0, lower, upper):
                 candidates.append((tau, float(np.clip(x[n], 0.0, 1.0))))
-        line = self._line(C, d1, d0, F_tau, f0, lower, upper, free)
+        line = self._line(C, d1, d0, F_tau, f0, lower, upper, free, rows)
         if line is not None:
             candidates.append(line)
         if not candidates:
@@ -265,16 +335,33 @@ class TractionAllocator:
         def cost(candidate):
             tau, scale = candidate
             error = C @ tau - scale * d1 - d0
+            violation = 0.0
+            if rows is not None:
+                violation = float(np.maximum(rows[0] @ tau - rows[1], 0.0).max())
             return (
                 _W_TRACK * float(error**2 @ D2)
                 + _W_SCALE * (1.0 - scale) ** 2
                 + _W_TORQUE * float(tau @ tau) / self._torque_scale**2
+                + _W_BARRIER * (violation / _BARRIER_SCALE_N) ** 2
             )
 
         tau, scale = min(candidates, key=cost)
         return Allocation(tau, scale, True)
 
-    def _line(self, C, d1, d0, F_tau, f0, lower, upper, free):
+    def _set_barrier_rows(self, constraint, rows):
+        """The program's barrier rows: `rows` (B, b) as B tau - slack <= b,
+        the unused rows unbounded."""
+        k = self.barrier_rows
+        A = np.zeros((k, NUM_WHEELS + 2))
+        ub = np.full(k, np.inf)
+        B, b = rows
+        m = B.shape[0]
+        A[:m, :NUM_WHEELS] = B
+        A[:m, NUM_WHEELS + 1] = -1.0
+        ub[:m] = b - _SOLVER_BACKOFF_N
+        constraint.evaluator().UpdateCoefficients(A, np.full(k, -np.inf), ub)
+
+    def _line(self, C, d1, d0, F_tau, f0, lower, upper, free, rows=None):
         """(torques, s) with the largest s in [0, 1] whose minimum-norm
         exact-tracking torques tau(s) = C_free^+ (s d1 + d0) keep every
         limit, or None when no s does. tau(s) and the predicted forces are
@@ -290,6 +377,9 @@ class TractionAllocator:
                 base - lower,
             ]
         )
+        if rows is not None:
+            A = np.concatenate([A, rows[0] @ rate])
+            B = np.concatenate([B, rows[1] - rows[0] @ base])
         B = B + _CHECK_SLACK / 2  # the check's slack, half of it
         tiny = 1e-12 * (np.abs(A).max() + 1.0)
         if np.any((np.abs(A) <= tiny) & (B < 0.0)):
@@ -302,4 +392,12 @@ class TractionAllocator:
         tau = np.clip(base + high * rate, lower, upper)
         if not self.within_limits(tau, F_tau, f0, lower, upper):
             return None
+        if rows is not None and not _meets(rows, tau):
+            return None
         return tau, high
+
+
+def _meets(rows, tau) -> bool:
+    """True when torques `tau` keep the barrier rows (B, b): B tau <= b."""
+    B, b = rows
+    return bool((B @ tau <= b + _CHECK_SLACK).all())

@@ -60,6 +60,7 @@ from pydrake.systems.framework import LeafSystem
 
 from systems.control.allocation import TractionAllocator
 from systems.control.navigation_function import NavigationFunction, Workspace
+from systems.control.safety_filter import SafetyFilter, SafetyFilterConfig
 from systems.model.angles import rotation_2d, wrap_angle
 from systems.model.mecanum_model import MecanumModel, lock_bits
 from systems.model.motor import MotorCurve
@@ -150,6 +151,11 @@ class ControllerConfig:
     #: Traction allocation: predicted contact forces stay within
     #: (1 - friction_margin) mu_s F_N.
     friction_margin: float = 0.1
+    #: Traction allocation: the stopping-distance safety filter
+    #: (systems.control.safety_filter, docs/safety_filter.md) on or off.
+    safety_filter: bool = True
+    #: The safety filter's parameters.
+    safety: SafetyFilterConfig = dataclasses.field(default_factory=SafetyFilterConfig)
 
     def validate(self) -> "ControllerConfig":
         self.nominal.validate("controller.nominal")
@@ -175,6 +181,12 @@ class ControllerConfig:
             "in [0, 1)",
             lambda v: 0 <= v < 1,
         )
+        if not isinstance(self.safety_filter, bool):
+            raise ValueError(
+                f"controller.safety_filter = {self.safety_filter!r} is invalid: "
+                "must be true or false"
+            )
+        self.safety.validate("controller.safety")
         if self.allocation not in ALLOCATIONS:
             raise ValueError(
                 f"controller.allocation = {self.allocation!r} is invalid: must be "
@@ -310,6 +322,7 @@ class NavigationFunctionController(LeafSystem):
         - wheel_locked (optional)
         output_ports:
         - torque_command
+        - safety
 
     - ``pose`` (3): measured x, y, theta; ``body_velocity`` (3): ux, uy, w.
     - ``fault_state`` (4): 1 for each wheel believed faulty, i.e. giving no
@@ -327,6 +340,9 @@ class NavigationFunctionController(LeafSystem):
       traction allocation each wheel's command is within what its motor can
       give at its speed (divided by its e) and the predicted contact forces
       are within the friction margin.
+    - ``safety`` (2): whether the safety filter changed the last command (1)
+      and the least barrier value h_min [m] (NaN without the filter:
+      the thesis allocation or ``safety_filter: false``).
     """
 
     def __init__(
@@ -338,6 +354,7 @@ class NavigationFunctionController(LeafSystem):
         *,
         control_heading: bool = True,
         allow_blocked_passages: bool = False,
+        feedback_latency_s: float = 0.0,
     ):
         super().__init__()
         self._model = model
@@ -354,11 +371,31 @@ class NavigationFunctionController(LeafSystem):
         self._wheel_speed_cap = (
             self._config.max_wheel_speed_fraction * self._motor.no_load_speed
         )
+        traction = self._config.allocation == "traction"
+        filtered = traction and self._config.safety_filter
         self._allocator = (
-            TractionAllocator(model, self._config.friction_margin)
-            if self._config.allocation == "traction"
+            TractionAllocator(
+                model,
+                self._config.friction_margin,
+                barrier_rows=len(workspace.obstacles) + 1 if filtered else 0,
+            )
+            if traction
             else None
         )
+        # The barriers see the feedback's latency plus the zero-order hold.
+        self._safety = (
+            SafetyFilter(
+                self._allocator,
+                workspace,
+                model.params.robot_radius_m,
+                self._config.safety,
+                feedback_latency_s + self._config.period_s,
+            )
+            if filtered
+            else None
+        )
+        # (filter active, least barrier value [m]) of the last sample.
+        self._safety_sample = (0.0, math.nan)
         self._gains = _gain_schedule(self._config)
         self._nf = navigation_functions(
             workspace,
@@ -382,6 +419,8 @@ class NavigationFunctionController(LeafSystem):
             self._config.period_s, 0.0, self._update
         )
         self.DeclareStateOutputPort("torque_command", self._torques)
+        self._safety_state = self.DeclareDiscreteState(np.array([0.0, math.nan]))
+        self.DeclareStateOutputPort("safety", self._safety_state)
 
     @property
     def allocator(self) -> TractionAllocator | None:
@@ -420,8 +459,12 @@ class NavigationFunctionController(LeafSystem):
                 if locked is None
                 else tuple(int(i) for i in np.flatnonzero(locked > 0.5)),
             )
+        self._safety_sample = (0.0, math.nan)
         tau = self._law(setup, self._pose.Eval(context), self._velocity.Eval(context))
-        discrete_state.get_mutable_vector().SetFromVector(tau)
+        discrete_state.get_mutable_vector(self._torques).SetFromVector(tau)
+        discrete_state.get_mutable_vector(self._safety_state).SetFromVector(
+            self._safety_sample
+        )
 
     # ------------------------------------------------------------- the law
     def compute_torques(
@@ -509,7 +552,7 @@ class NavigationFunctionController(LeafSystem):
         d1, d0 = demand[:k], demand[k:]
         if self._allocator is None:
             return self._thesis_allocation(setup.C, d1 + d0, setup.healthy, setup.e)
-        return self._traction_allocation(setup, d1, d0, velocity, ux, uy, w)
+        return self._traction_allocation(setup, d1, d0, pose, velocity, ux, uy, w)
 
     def _fault_setup(self, faulty, effectiveness, locked) -> _FaultSetup | None:
         """The _FaultSetup of a belief, or None when fewer than two degrees
@@ -655,7 +698,9 @@ class NavigationFunctionController(LeafSystem):
             tau *= self._limit / largest
         return tau
 
-    def _traction_allocation(self, setup: _FaultSetup, d1, d0, velocity, ux, uy, w):
+    def _traction_allocation(
+        self, setup: _FaultSetup, d1, d0, pose, velocity, ux, uy, w
+    ):
         """Delivered torques within friction and motor limits, turned into
         commands (divided by each wheel's effectiveness)."""
         motor = self._motor
@@ -674,6 +719,15 @@ class NavigationFunctionController(LeafSystem):
                 np.maximum(motor.stall_torque + motor.slope * speeds, 0.0), self._limit
             )
         free = tuple(setup.healthy)
+        barriers = None
+        if self._safety is not None:
+            rows = self._safety.barriers(
+                self._safety.deceleration_table(setup.bits, setup.upper),
+                pose,
+                velocity,
+            )
+            if rows.U is not None:
+                barriers = (rows.U, rows.bounds)
         allocation = self._allocator.allocate_rolling(
             (setup.task, free),
             setup.C,
@@ -684,7 +738,10 @@ class NavigationFunctionController(LeafSystem):
             upper,
             free,
             setup.bits,
+            barriers,
         )
+        if self._safety is not None:
+            self._safety_sample = (float(allocation.filtered), rows.h_min)
         return allocation.torques * setup.inverse_e
 
     def _is_diagonal(self, healthy) -> bool:
