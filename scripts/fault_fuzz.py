@@ -14,7 +14,15 @@ is sample k of the fuzz study of that seed: a failure is reproduced with
 A run fails when the simulation does not reach its end: a Drake assertion
 (which reaches Python as SystemExit, see NOTES) is an "abort", any other
 exception an "error". Prints a summary (runs, aborts, errors, the failing
-runs) and exits 1 if any run failed.
+runs, collisions: runs whose robot disc touched an obstacle or the wall,
+and arrivals at the goal) and exits 1 if any run failed.
+
+``--duration 40`` runs each sample that long (ending 2 s after the robot
+rests at its goal) instead of a few seconds past the fault, long enough to
+arrive; ``--no-safety-filter`` switches the controller's safety filter off
+(systems.control.safety_filter) to compare:
+
+    python scripts/fault_fuzz.py --runs 150 --duration 40 [--no-safety-filter]
 """
 
 import argparse
@@ -82,29 +90,54 @@ def fuzz_study(seed: int) -> StudyConfig:
     ).validate()
 
 
-def fuzz_scenario(seed: int, index: int):
-    """Run `index` of the fuzz of `seed`: (ScenarioConfig, drawn parameters)."""
+def fuzz_scenario(
+    seed: int, index: int, duration_s: float | None = None, safety_filter=True
+):
+    """Run `index` of the fuzz of `seed`: (ScenarioConfig, drawn parameters).
+    `duration_s` None: until HORIZON_S past the fault; else that long,
+    ending 2 s after the robot rests at its goal."""
+    import dataclasses
+
     from diagrams.scenario import load_scenario
     from diagrams.study.config import sample_scenario
 
     scenario, drawn = sample_scenario(
         fuzz_study(seed), load_scenario("scenario1"), index
     )
-    scenario.duration_s = scenario.faults.time_s + HORIZON_S
+    if duration_s is None:
+        scenario.duration_s = scenario.faults.time_s + HORIZON_S
+    else:
+        scenario.duration_s = duration_s
+        scenario.stop_at_rest_s = 2.0
+    if not safety_filter:
+        scenario.controller = dataclasses.replace(
+            scenario.controller_config(), safety_filter=False
+        )
     return scenario.validate(), drawn
 
 
-def run_one(seed: int, index: int) -> dict:
+def run_one(
+    seed: int, index: int, duration_s: float | None = None, safety_filter=True
+) -> dict:
     """One fuzz run; never raises (a Drake abort included)."""
+    from diagrams.analysis.scenario import time_to_goal
     from diagrams.closed_loop import simulate_scenario
 
-    scenario, drawn = fuzz_scenario(seed, index)
+    scenario, drawn = fuzz_scenario(seed, index, duration_s, safety_filter)
     row = {"seed": seed, "index": index, **drawn}
     start = time.perf_counter()
     try:
         # AdvanceTo(duration_s) either returns there or raises.
         run = simulate_scenario(scenario)
-        row.update(status="ok", last_sample_s=float(run.logs.time[-1]))
+        nf = scenario.navigation_function(0)
+        clearance = min(nf.clearance(p[:2]) for p in run.logs["pose"])
+        row.update(
+            status="ok",
+            last_sample_s=float(run.logs.time[-1]),
+            min_clearance_m=float(clearance),
+            collided=bool(clearance < 0.0),
+            time_to_goal_s=time_to_goal(scenario, run.logs),
+        )
     except SystemExit as e:  # a DRAKE_DEMAND failure
         row.update(status="abort", error=f"SystemExit: {e}")
     except Exception as e:
@@ -117,12 +150,22 @@ def run_one(seed: int, index: int) -> dict:
     return row
 
 
-def fuzz(runs: int, seed: int = 0, first: int = 0, workers: int = 2) -> dict:
+def fuzz(
+    runs: int,
+    seed: int = 0,
+    first: int = 0,
+    workers: int = 2,
+    duration_s: float | None = None,
+    safety_filter: bool = True,
+) -> dict:
     """Runs `runs` fuzz runs (indices first..first+runs-1) on `workers`
     processes; returns the summary."""
     from diagrams.parallel import run_calls
 
-    calls = [(run_one, (seed, k)) for k in range(first, first + runs)]
+    calls = [
+        (run_one, (seed, k, duration_s, safety_filter))
+        for k in range(first, first + runs)
+    ]
     start = time.perf_counter()
     rows = run_calls(calls, workers=workers, echo=lambda *a, **k: None)
     wall = time.perf_counter() - start
@@ -132,6 +175,24 @@ def fuzz(runs: int, seed: int = 0, first: int = 0, workers: int = 2) -> dict:
         "seed": seed,
         "aborts": sum(r["status"] == "abort" for r in rows),
         "errors": sum(r["status"] == "error" for r in rows),
+        "safety_filter": safety_filter,
+        "collisions": sum(bool(r.get("collided")) for r in rows),
+        "arrived": sum(r.get("time_to_goal_s") is not None for r in rows),
+        "collided_runs": [
+            {
+                k: r.get(k)
+                for k in (
+                    "index",
+                    "min_clearance_m",
+                    "fault_set",
+                    "fault_kind",
+                    "obstacle_layout",
+                    "diagnosis",
+                )
+            }
+            for r in rows
+            if r.get("collided")
+        ],
         "by_kind": _count(rows, "fault_kind"),
         "failures": [
             {
@@ -150,6 +211,11 @@ def fuzz(runs: int, seed: int = 0, first: int = 0, workers: int = 2) -> dict:
             for r in failed
         ],
         "wall_time_s": round(wall, 1),
+        # index: (min clearance [m], time to goal [s] or None)
+        "per_run": {
+            r["index"]: (r.get("min_clearance_m"), r.get("time_to_goal_s"))
+            for r in rows
+        },
     }
 
 
@@ -168,8 +234,19 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--workers", type=int, default=2, help="processes (1: in this one)"
     )
+    parser.add_argument(
+        "--duration", type=float, default=None, help="simulated seconds per run"
+    )
+    parser.add_argument("--no-safety-filter", action="store_true")
     args = parser.parse_args(argv)
-    summary = fuzz(args.runs, args.seed, args.first, args.workers)
+    summary = fuzz(
+        args.runs,
+        args.seed,
+        args.first,
+        args.workers,
+        args.duration,
+        not args.no_safety_filter,
+    )
     print(json.dumps(summary, indent=2))
     return 1 if summary["aborts"] or summary["errors"] else 0
 

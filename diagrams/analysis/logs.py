@@ -91,6 +91,13 @@ SIGNALS = {
         "the controller's torque command, before any fault",
         runs=("scenario",),
     ),
+    "safety": Signal(
+        ("active [0/1]", "h_min [m]"),
+        "the safety filter (docs/safety_filter.md): 1 when it changed the "
+        "command, and the least stopping-distance barrier value (NaN "
+        "without the filter)",
+        runs=("scenario",),
+    ),
     "fault_state": Signal(
         _per_wheel("faulty", "0/1"),
         "the diagnosis: 1 for each wheel the oracle holds unusable (lost or "

@@ -66,8 +66,9 @@ class SafetyFilterConfig:
     #: Deceleration assumed along directions the fault belief cannot brake
     #: along [m/s^2] (no guarantee there).
     min_deceleration_mps2: float = 0.3
-    #: Feedback latency added to the controller period and the actuator lag
-    #: (the closed loop sets the camera's latency here) [s].
+    #: Extra feedback latency [s], beyond those the closed loop adds itself
+    #: (camera.latency_s with the camera, the controller period and the
+    #: actuator lag).
     latency_s: float = 0.0
 
     def validate(self, name: str = "controller.safety") -> SafetyFilterConfig:
