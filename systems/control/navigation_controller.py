@@ -390,6 +390,7 @@ class NavigationFunctionController(LeafSystem):
                 model.params.robot_radius_m,
                 self._config.safety,
                 feedback_latency_s + self._config.period_s,
+                goal,
             )
             if filtered
             else None

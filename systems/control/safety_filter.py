@@ -54,7 +54,7 @@ _DIRECTIONS = 72
 class SafetyFilterConfig:
     """Parameters of the stopping-distance barriers (docs/safety_filter.md)."""
 
-    #: Clearance the barrier keeps at rest [m].
+    #: Clearance the barrier keeps at rest [m] (at most half the goal's).
     margin_m: float = 0.03
     #: Class-K gain alpha of dh/dt >= -alpha h [1/s].
     decay_rate: float = 5.0
@@ -106,6 +106,7 @@ class SafetyFilter:
         robot_radius_m: float,
         config: SafetyFilterConfig,
         latency_s: float,
+        goal=None,
     ):
         self.config = config.validate()
         p = allocator.model.params
@@ -130,6 +131,16 @@ class SafetyFilter:
             float(workspace.radius) - rr,
         )
         self.num_barriers = len(self._obstacles) + 1
+        #: The margin, at most half the goal's clearance (so that the robot
+        #: at rest at its goal is inside the safe set).
+        self.margin_m = config.margin_m
+        if goal is not None:
+            gx, gy = float(goal[0]), float(goal[1])
+            wx, wy, wr = self._wall
+            clear = wr - math.hypot(gx - wx, gy - wy)
+            for cx, cy, radius in self._obstacles:
+                clear = min(clear, math.hypot(gx - cx, gy - cy) - radius)
+            self.margin_m = min(self.margin_m, 0.5 * max(clear, 0.0))
         # Upper bound on any acceleration: every wheel at the friction
         # radius, all along one direction.
         self._accel_bound = 4.0 * allocator.friction_radius / p.total_mass_kg
@@ -176,7 +187,7 @@ class SafetyFilter:
         vx, vy = c * ux - s * uy, s * ux + c * uy
         speed2 = vx * vx + vy * vy
         cfg = self.config
-        L, alpha, margin = self._latency, cfg.decay_rate, cfg.margin_m
+        L, alpha, margin = self._latency, cfg.decay_rate, self.margin_m
         rows, bounds = [], []
         h_min = math.inf
         n_dirs = _DIRECTIONS
