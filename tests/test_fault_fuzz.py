@@ -164,6 +164,12 @@ def test_a_handful_of_fuzz_runs_finish():
     summary = fault_fuzz.fuzz(runs=4, seed=1, workers=1)
     assert summary["runs"] == 4
     assert summary["aborts"] == 0 and summary["errors"] == 0, summary["failures"]
+    # Collisions and arrivals are counted from each run's clearance and goal.
+    assert 0 <= summary["collisions"] <= summary["arrived"] + 4
+    assert set(summary["per_run"]) == set(range(4))
+    assert summary["collisions"] == sum(
+        clearance < 0 for clearance, _ in summary["per_run"].values()
+    )
 
 
 @pytest.mark.slow
