@@ -138,7 +138,7 @@ def test_diagonal_pair_has_an_unbrakeable_direction():
     model, controller = _controller()
     setup = controller._setup((0, 3), None, ())
     table = controller._safety.deceleration_table(setup.bits, setup.upper)
-    assert table.min() == SafetyFilterConfig().min_deceleration_mps2
+    assert min(table) == SafetyFilterConfig().min_deceleration_mps2
 
 
 def test_filter_is_inactive_far_from_obstacles_and_the_fast_path_stays():

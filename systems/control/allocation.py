@@ -129,6 +129,8 @@ class TractionAllocator:
             self._programs.append(self._program(G.shape[0], self.barrier_rows))
             #: Contact forces f -> their sum in the body frame (2 x 8).
             self._force_sum = model.A.T[:2].copy()
+            #: Per lock mask: torques -> that sum (2 x 4).
+            self._force_sum_maps = {}
         self._solver = OsqpSolver()
         self._options = SolverOptions()
         self._options.SetOption(OsqpSolver.id(), "verbose", 0)
@@ -274,8 +276,10 @@ class TractionAllocator:
         rows = None
         if barriers is not None:
             U, bounds = barriers
-            S = self._force_sum
-            rows = (U @ (S @ F_tau), bounds - U @ (S @ f0))
+            SF = self._force_sum_maps.get(locked)
+            if SF is None:
+                SF = self._force_sum_maps[locked] = self._force_sum @ F_tau
+            rows = (U @ SF, bounds - U @ (self._force_sum @ f0))
         within = self.within_limits(tau, F_tau, f0, lower, upper)
         if rows is None or _meets(rows, tau):
             if within:

@@ -131,6 +131,9 @@ class SafetyFilter:
             float(workspace.radius) - rr,
         )
         self.num_barriers = len(self._obstacles) + 1
+        #: (centre x, y, inflated radius, +1 obstacle / -1 wall).
+        self._geometry = [(cx, cy, radius, 1.0) for cx, cy, radius in self._obstacles]
+        self._geometry.append(self._wall + (-1.0,))
         #: The margin, at most half the goal's clearance (so that the robot
         #: at rest at its goal is inside the safe set).
         self.margin_m = config.margin_m
@@ -151,7 +154,7 @@ class SafetyFilter:
         """(72): the deceleration [m/s^2] surely available along body
         direction k * 5 degrees with the wheels of lock mask `locked` held
         and torque bounds [-upper, upper] (the module docstring). Cached."""
-        key = (locked, tuple(float(u) for u in upper))
+        key = (locked, np.asarray(upper, dtype=float).tobytes())
         table = self._tables.get(key)
         if table is not None:
             return table
@@ -162,7 +165,7 @@ class SafetyFilter:
         ratio = self.config.mu_static_min / alloc.model.params.mu_static
         G = alloc._G @ F_tau
         h = alloc._h * ratio
-        bounds = [(-u, u) for u in upper]
+        bounds = [(-float(u), float(u)) for u in upper]
         raw = np.zeros(_DIRECTIONS)
         for k in range(_DIRECTIONS):
             angle = 2 * math.pi * k / _DIRECTIONS
@@ -173,7 +176,7 @@ class SafetyFilter:
                 raw[k] = max(0.0, -result.fun) / self._mass_max
         safe = np.minimum(np.minimum(raw, np.roll(raw, 1)), np.roll(raw, -1))
         table = np.maximum(safe, self.config.min_deceleration_mps2)
-        self._tables[key] = table
+        self._tables[key] = table = table.tolist()  # read per sample
         return table
 
     # ------------------------------------------------------------ rows
@@ -191,9 +194,8 @@ class SafetyFilter:
         rows, bounds = [], []
         h_min = math.inf
         n_dirs = _DIRECTIONS
-        geometry = [(cx, cy, radius, 1.0) for cx, cy, radius in self._obstacles]
-        geometry.append(self._wall + (-1.0,))
-        for cx, cy, radius, sign in geometry:
+        per_radian = n_dirs / (2 * math.pi)
+        for cx, cy, radius, sign in self._geometry:
             dx, dy = cx - x, cy - y
             rho = math.hypot(dx, dy)
             if rho < 1e-9:
@@ -204,8 +206,7 @@ class SafetyFilter:
             v_n = nx * vx + ny * vy
             # Body direction of -n: the braking direction.
             bx, by = -(c * nx + s * ny), -(-s * nx + c * ny)
-            k = int(round(math.atan2(by, bx) / (2 * math.pi) * n_dirs)) % n_dirs
-            a = float(table[k])
+            a = table[round(math.atan2(by, bx) * per_radian) % n_dirs]
             v_plus = v_n if v_n > 0.0 else 0.0
             h = d - margin - L * v_plus - v_plus * v_plus / (2.0 * a)
             if h < h_min:
