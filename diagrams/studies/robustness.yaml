@@ -3,7 +3,8 @@
 # including none, each fault striking while the robot moves (once it has
 # covered a share uniform in 0.1-0.8 of its start-to-goal distance), and the
 # hypothesis bank diagnosing in the loop (no oracle). Each run ends 2 s after
-# the robot comes to rest at its goal (stop_at_rest_s, the studies' default).
+# the robot comes to rest at its goal (stop_at_rest_s) or 5 s after it stalls
+# away from it (stop_at_stall_s), the studies' defaults.
 name: robustness
 description: "1000 runs: random start/goal, every fault set, fault at 10-80 % of the way, bank diagnosis"
 base: scenario1

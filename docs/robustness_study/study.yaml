@@ -1,11 +1,13 @@
 name: robustness
-description: '1000 runs: random start/goal, every fault set, fault at 2-20 s, bank
-  diagnosis'
+description: '1000 runs: random start/goal, every fault set, fault at 10-80 % of the
+  way, bank diagnosis'
 base: scenario1
 seed: 2026
 samples: 1000
 duration_s: 60.0
 timeout_s: 600.0
+stop_at_rest_s: 2.0
+stop_at_stall_s: 5.0
 start:
   x:
     uniform: [-2.0, 2.0]
@@ -36,8 +38,8 @@ faults:
   - [2, 4]
   - [3, 4]
   kinds: [loss]
-  time_s:
-    uniform: [2.0, 20.0]
+  progress:
+    uniform: [0.1, 0.8]
   effectiveness:
     fixed: 0.5
 diagnosis: [bank]
