@@ -313,3 +313,21 @@ def test_simulate_command_reports_a_bad_scenario(tmp_path, capsys):
     assert main(["simulate", "nope", "--out", str(tmp_path / "x")]) == 2
     assert "no scenario file" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_a_scenario_with_every_controller_section_round_trips_through_yaml(tmp_path):
+    # A study writes its base scenario as YAML and every worker loads it
+    # back: a config dataclass whose annotations are strings (from
+    # __future__ import annotations) can be neither dumped nor loaded.
+    from pydrake.common.yaml import yaml_dump_typed
+
+    sc = load_scenario("scenario1")
+    controller = sc.controller_config()
+    controller.navigation = "certified"
+    controller.safety_filter = True
+    controller.safety.margin_m = 0.05
+    sc.controller = controller
+    path = tmp_path / "with_controller.yaml"
+    path.write_text(yaml_dump_typed(sc))
+    back = load_scenario(str(path))
+    assert back.controller == controller

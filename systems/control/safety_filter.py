@@ -36,8 +36,6 @@ barrier still slows the robot down early, but its guarantee does not hold
 (docs/safety_filter.md).
 """
 
-from __future__ import annotations
-
 import dataclasses
 import math
 
@@ -71,7 +69,7 @@ class SafetyFilterConfig:
     #: actuator lag).
     latency_s: float = 0.0
 
-    def validate(self, name: str = "controller.safety") -> SafetyFilterConfig:
+    def validate(self, name: str = "controller.safety") -> "SafetyFilterConfig":
         check_fields(
             self,
             f"{name}.",
@@ -180,7 +178,7 @@ class SafetyFilter:
         return table
 
     # ------------------------------------------------------------ rows
-    def barriers(self, table, pose, velocity) -> Barriers:
+    def barriers(self, table, pose, velocity) -> "Barriers":
         """The rows (module docstring) at measured pose (x, y, theta) and
         body velocity (ux, uy, w); U is None when no row can bind (every
         bound beyond any acceleration the wheels can give)."""
