@@ -92,6 +92,8 @@ SUMMARY = {
     "faults.kinds": _S,
     "faults.oracle_delay_s": _F,
     "allocation": _S,
+    "navigation": _S,
+    "navigation_k": _F,
     "safety_filter_active_fraction": _F,
     "min_barrier_m": _F,
     "diagnosis.source": _S,
