@@ -245,6 +245,7 @@ def make_drive_loop(
         ).get_output_port()
     outputs["applied_torque"] = status_rx.GetOutputPort("applied_torque")
     outputs["torque_command"] = torque
+    outputs["safety"] = controller.GetOutputPort("safety")
     outputs["fault_state"] = source.GetOutputPort("fault_state")
     if isinstance(source, HypothesisBank):
         for name in ("log_likelihoods", "conclusion_log_likelihoods", "ambiguity"):
