@@ -44,6 +44,18 @@ from systems.sensors.pose_sensor import NoisyPoseSensor, PoseNoiseConfig
 from vision.camera_loop import MarkerCameraHandles, add_marker_camera
 from vision.estimator import MEASUREMENT_SIGMAS
 
+#: The plant's outputs that the closed loop, simulated or on hardware, exports
+#: (the true state; on hardware what the robot reports).
+PLANT_OUTPUTS = (
+    "pose",
+    "body_velocity",
+    "wheel_speeds",
+    "wheel_angles",
+    "contact_forces",
+    "slip_velocities",
+    "wheel_modes",
+)
+
 
 def add_plant(builder: DiagramBuilder, params: YoubotParameters) -> MecanumSlipPlant:
     """The slip plant, named "plant"."""

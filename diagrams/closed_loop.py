@@ -13,18 +13,14 @@ delay, with each wheel's effectiveness and lock) or the hypothesis bank
 """
 
 import dataclasses
-import math
 import time
 
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder, EventStatus
 
 from diagrams.analysis.logs import LoggedRun, Logs
-from diagrams.analysis.scenario import (
-    STALL_DRIFT_M,
-    at_rest,
-    within_goal_tolerance,
-)
+from diagrams.analysis.scenario import RestClock
 from diagrams.builders import (
+    PLANT_OUTPUTS,
     Actuation,
     add_actuation,
     add_camera,
@@ -47,17 +43,6 @@ from systems.diagnosis.oracle import FaultOracle
 from systems.model.mecanum_model import MecanumModel
 from systems.plant.slip_plant import MecanumSlipPlant, add_state_selector
 from vision.camera_loop import MarkerCameraHandles
-
-#: The plant's outputs that the closed loop exports (the true state).
-PLANT_OUTPUTS = (
-    "pose",
-    "body_velocity",
-    "wheel_speeds",
-    "wheel_angles",
-    "contact_forces",
-    "slip_velocities",
-    "wheel_modes",
-)
 
 
 @dataclasses.dataclass
@@ -268,56 +253,37 @@ def simulate_scenario(
 
 class AtRestMonitor:
     """A Simulator monitor that ends the run once the robot has rested long
-    enough, read from the plant's state after every step: within the
-    scenario's goal tolerances and at rest
-    (`diagrams.analysis.scenario.within_goal_tolerance`, `at_rest`) for
-    `scenario.stop_at_rest_s` (``ended`` "at_rest"), or at rest outside
-    them, within `STALL_DRIFT_M` of where that rest began, for
-    `scenario.stop_at_stall_s` (``ended`` "stalled"); either hold 0 or
-    unset is off. ``ended`` is None while it has not ended the run. (A
-    monitor, not a system: it keeps where and when the rest began, and is
-    made anew per simulation.)"""
+    enough (`diagrams.analysis.scenario.RestClock` with the scenario's
+    stop_at_rest_s and stop_at_stall_s), read from the plant's state after
+    every step. ``ended`` ("at_rest" or "stalled") is None while it has not
+    ended the run. (A monitor, not a system: its clock keeps where and when
+    the rest began, and is made anew per simulation.)"""
 
     def __init__(self, scenario: ScenarioConfig, plant: MecanumSlipPlant, system):
-        self._scenario = scenario
+        self._clock = RestClock(
+            scenario, scenario.stop_at_rest_s, scenario.stop_at_stall_s
+        )
         self._plant = plant
         self._system = system
-        self._holds = {
-            True: scenario.stop_at_rest_s or math.inf,
-            False: scenario.stop_at_stall_s or math.inf,
-        }
         self._pose = MecanumSlipPlant.state_indices["pose"]
         self._velocity = MecanumSlipPlant.state_indices["body_velocity"]
-        self._since = math.inf
-        self._where = (math.nan, math.nan, False)
         self.ended = None
 
     def __call__(self, root_context):
-        t = root_context.get_time()
         state = (
             self._plant.GetMyContextFromRoot(root_context)
             .get_continuous_state_vector()
             .CopyToVector()
         )
-        if not at_rest(state[self._velocity]):
-            self._since = math.inf
+        ended = self._clock.update(
+            root_context.get_time(), state[self._pose], state[self._velocity]
+        )
+        if ended is None:
             return None
-        pose = state[self._pose]
-        at_goal = bool(within_goal_tolerance(self._scenario, pose))
-        x, y, was_at_goal = self._where
-        if (
-            self._since == math.inf
-            or at_goal != was_at_goal
-            or (not at_goal and math.hypot(pose[0] - x, pose[1] - y) > STALL_DRIFT_M)
-        ):
-            self._since, self._where = t, (pose[0], pose[1], at_goal)
-        hold = self._holds[at_goal]
-        if t - self._since < hold:
-            return None
-        self.ended = "at_rest" if at_goal else "stalled"
-        where = "at the goal" if at_goal else "away from the goal"
+        self.ended = ended
+        where = "at the goal" if ended == "at_rest" else "away from the goal"
         return EventStatus.ReachedTermination(
-            self._system, f"at rest {where} for {hold:g} s"
+            self._system, f"at rest {where} for {self._clock.hold_s(ended):g} s"
         )
 
 

@@ -37,8 +37,9 @@ from pydrake.systems.lcm import (
 from pydrake.systems.primitives import ConstantVectorSource
 
 from diagrams.analysis.logs import Logs
-from diagrams.analysis.scenario import at_rest, within_goal_tolerance
+from diagrams.analysis.scenario import REST_SPEED_MPS, RestClock
 from diagrams.builders import (
+    PLANT_OUTPUTS,
     PoseMeasurement,
     add_actuation,
     add_fault_oracle,
@@ -80,21 +81,6 @@ STATUS_RATE_HZ = 100.0
 #: before the updates at t): the pose after the sensor's sample, the command
 #: after the controller's [s].
 PUBLISH_OFFSET_S = 0.001
-#: Body speed below which the base counts as at rest [m/s].
-REST_SPEED_MPS = 0.01
-
-#: The plant's outputs that the robot exports: those of the closed loop
-#: (`diagrams.closed_loop.PLANT_OUTPUTS`, which imports this module; a test
-#: checks they agree).
-PLANT_OUTPUTS = (
-    "pose",
-    "body_velocity",
-    "wheel_speeds",
-    "wheel_angles",
-    "contact_forces",
-    "slip_velocities",
-    "wheel_modes",
-)
 #: The plant's outputs that no encoder measures (zeros in the drive's logs).
 _UNMEASURED = ("contact_forces", "slip_velocities", "wheel_modes")
 
@@ -464,8 +450,7 @@ def run_lockstep(
     rsim.set_monitor(stops)
     for sim in sims:
         sim.Initialize()
-    hold = scenario.stop_at_rest_s or 1.0
-    rest_since = math.inf
+    clock = RestClock(scenario, at_goal_s=scenario.stop_at_rest_s or 1.0)
     t = 0.0
     n = int(round(duration / step_s))
     for k in range(1, n + 1):
@@ -482,12 +467,8 @@ def run_lockstep(
         velocity = robot.plant.GetOutputPort("body_velocity").Eval(
             robot.plant.GetMyContextFromRoot(rctx)
         )
-        if at_rest(velocity) and within_goal_tolerance(scenario, pose):
-            rest_since = min(rest_since, t)
-            if t - rest_since >= hold:
-                break
-        else:
-            rest_since = math.inf
+        if clock.update(t, pose, velocity) == "at_rest":
+            break
     for sim, logger in zip(sims, loggers):
         log_final_sample(sim, logger)
     robot_logs = read_logs(
@@ -600,20 +581,15 @@ def run_drive(
     sim = make_simulator(builder.Build(), scenario.simulation)
     sim.set_target_realtime_rate(realtime_rate)
     ended = {"why": "duration"}
-    rest = {"since": math.inf}
+    clock = RestClock(scenario, at_goal_s=scenario.stop_at_rest_s)
 
     def at_goal(root_context):
-        if not scenario.stops_at_rest():
+        if not scenario.stop_at_rest_s:
             return False
         ctx = drive.diagram.GetMyContextFromRoot(root_context)
         pose = drive.diagram.GetOutputPort("pose").Eval(ctx)
         velocity = drive.diagram.GetOutputPort("body_velocity").Eval(ctx)
-        t = root_context.get_time()
-        if at_rest(velocity) and within_goal_tolerance(scenario, pose):
-            rest["since"] = min(rest["since"], t)
-            return t - rest["since"] >= scenario.stop_at_rest_s
-        rest["since"] = math.inf
-        return False
+        return clock.update(root_context.get_time(), pose, velocity) == "at_rest"
 
     def monitor(root_context):
         if stop is not None and stop():

@@ -240,11 +240,9 @@ def test_drive_holds_zero_torque_while_the_pose_is_stale_or_invalid():
 def test_make_closed_loop_hardware_keeps_the_port_names(scenario2):
     from pydrake.lcm import DrakeLcm
 
-    from diagrams import closed_loop, hardware
     from diagrams.builders import exported_outputs
     from diagrams.closed_loop import make_closed_loop
 
-    assert hardware.PLANT_OUTPUTS == closed_loop.PLANT_OUTPUTS
     sim_ports = set(exported_outputs(make_closed_loop(scenario2).diagram))
     drive = make_closed_loop(scenario2, hardware=True, lcm=DrakeLcm("memq://"))
     assert sim_ports <= set(exported_outputs(drive.diagram))

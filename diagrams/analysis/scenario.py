@@ -76,6 +76,41 @@ def within_goal_tolerance(scenario: ScenarioConfig, pose):
     return inside
 
 
+class RestClock:
+    """When a run has rested long enough to end, fed its pose and body
+    velocity sample by sample (`update`): within the scenario's goal
+    tolerances and at rest (`within_goal_tolerance`, `at_rest`) for
+    `at_goal_s` gives "at_rest"; at rest outside them, within
+    `STALL_DRIFT_M` of where that rest began, for `stalled_s` gives
+    "stalled". A hold of None or 0 is off; None otherwise."""
+
+    def __init__(self, scenario: ScenarioConfig, at_goal_s=None, stalled_s=None):
+        self._scenario = scenario
+        self._holds = {True: at_goal_s or math.inf, False: stalled_s or math.inf}
+        self._since = math.inf
+        self._where = (math.nan, math.nan, False)
+
+    def update(self, t: float, pose, body_velocity) -> str | None:
+        if not at_rest(body_velocity):
+            self._since = math.inf
+            return None
+        at_goal = bool(within_goal_tolerance(self._scenario, pose))
+        x, y, was_at_goal = self._where
+        if (
+            self._since == math.inf
+            or at_goal != was_at_goal
+            or (not at_goal and math.hypot(pose[0] - x, pose[1] - y) > STALL_DRIFT_M)
+        ):
+            self._since, self._where = t, (pose[0], pose[1], at_goal)
+        if t - self._since < self._holds[at_goal]:
+            return None
+        return "at_rest" if at_goal else "stalled"
+
+    def hold_s(self, ended: str) -> float:
+        """The hold after which `update` said `ended`."""
+        return self._holds[ended == "at_rest"]
+
+
 def _pose_errors(scenario: ScenarioConfig, pose):
     goal = scenario.goal
     position = np.hypot(pose[..., 0] - goal[0], pose[..., 1] - goal[1])
