@@ -28,7 +28,9 @@ from diagrams.scenario import (
     ScenarioConfig,
     WorkspaceConfig,
 )
+from systems.control.excitation import ExcitationLaw
 from systems.control.navigation_controller import NavigationFunctionController
+from systems.diagnosis.excitation_planner import ExcitationPlanner
 from systems.diagnosis.hypothesis_bank import BankConfig, HypothesisBank
 from systems.diagnosis.oracle import FaultOracle
 from systems.model.mecanum_model import MecanumModel
@@ -134,10 +136,80 @@ def add_navigation_controller(
             # The safety filter's latency: the camera's and the actuators' lag.
             feedback_latency_s=scenario.actuator_time_constant_s
             + (scenario.camera.latency_s if scenario.camera.enabled else 0.0),
+            excitation_law=ExcitationLaw(model, scenario.excitation)
+            if scenario.diagnosis == "bank" and scenario.excitation.enabled
+            else None,
         ),
     )
     controller.check_start(scenario.start)
     return controller
+
+
+#: The hypothesis bank's outputs that a closed loop logs: its evidence (for
+#: the diagnosis figure: why and when it decided, while it could not) and
+#: its outcome.
+BANK_LOGGED_OUTPUTS = (
+    "log_likelihoods",
+    "conclusion_log_likelihoods",
+    "ambiguity",
+    "outcome",
+    "detected",
+    "locked_confidence",
+)
+
+
+def diagnosis_outputs(bank: HypothesisBank, planner) -> dict:
+    """{name: port} of what a closed loop logs of its bank
+    (`BANK_LOGGED_OUTPUTS`) and of its excitation planner (its plan, as
+    ``excitation``; None: no planner)."""
+    outputs = {name: bank.GetOutputPort(name) for name in BANK_LOGGED_OUTPUTS}
+    if planner is not None:
+        outputs["excitation"] = planner.GetOutputPort("excitation")
+    return outputs
+
+
+def add_excitation_planner(
+    builder: DiagramBuilder,
+    scenario: ScenarioConfig,
+    bank: HypothesisBank,
+    controller: NavigationFunctionController,
+) -> ExcitationPlanner | None:
+    """The diagnostic excitations between `bank` and `controller` (named
+    "excitation_planner"), when the controller drives them
+    (`add_navigation_controller`: the bank diagnoses and
+    `scenario.excitation` is enabled); else None."""
+    law = controller.excitation_law
+    if law is None:
+        return None
+    planner = builder.AddNamedSystem(
+        "excitation_planner",
+        ExcitationPlanner(
+            bank,
+            law,
+            scenario.workspace.build(),
+            scenario.robot.robot_radius_m,
+            scenario.goal,
+            controller.wheel_speed_cap_radps,
+            scenario.position_tolerance_m,
+        ),
+    )
+    for name in (
+        "filter_means",
+        "log_likelihoods",
+        "outcome",
+        "detected",
+        "fault_state",
+        "unusable_wheels",
+        "believed_effectiveness",
+    ):
+        builder.Connect(bank.GetOutputPort(name), planner.GetInputPort(name))
+    builder.Connect(
+        planner.GetOutputPort("excitation"), controller.GetInputPort("excitation")
+    )
+    builder.Connect(
+        planner.GetOutputPort("excitation_state"), bank.GetInputPort("excitation")
+    )
+    return planner
 
 
 def add_camera(

@@ -24,12 +24,14 @@ from diagrams.builders import (
     Actuation,
     add_actuation,
     add_camera,
+    add_excitation_planner,
     add_fault_oracle,
     add_hypothesis_bank,
     add_navigation_controller,
     add_plant,
     add_pose_measurement,
     collect_logs,
+    diagnosis_outputs,
     export_outputs,
     exported_outputs,
     log_final_sample,
@@ -134,6 +136,7 @@ def make_closed_loop(scenario: ScenarioConfig, hardware: bool = False, lcm=None)
             ),
             controller.GetOutputPort("torque_command"),
         )
+        planner = add_excitation_planner(builder, scenario, source, controller)
         # The controller keeps using an isolated wheel the bank estimates
         # usable, with its estimated effectiveness.
         beliefs = {
@@ -167,12 +170,7 @@ def make_closed_loop(scenario: ScenarioConfig, hardware: bool = False, lcm=None)
     outputs["safety"] = controller.GetOutputPort("safety")
     outputs["fault_state"] = source.GetOutputPort("fault_state")
     if isinstance(source, HypothesisBank):
-        # The bank's evidence, for the diagnosis figure: why and when it
-        # decided (it compares conclusions: several hypotheses may conclude
-        # the same fault set), and while it could not (several conclusions
-        # within the ambiguity margin).
-        for name in ("log_likelihoods", "conclusion_log_likelihoods", "ambiguity"):
-            outputs[name] = source.GetOutputPort(name)
+        outputs.update(diagnosis_outputs(source, planner))
     if camera is not None:
         for name in ("pose", "valid", "timestamp"):
             outputs[f"camera_{name}"] = camera.estimator.GetOutputPort(name)

@@ -34,7 +34,7 @@ from systems.diagnosis.hypothesis_bank import BankConfig, HypothesisBank
 from systems.diagnosis.residuals import ResidualConfig, ResidualGenerator
 from systems.model.faults import HYPOTHESES, OUTCOMES, PENDING
 from systems.model.mecanum_model import MecanumModel
-from systems.model.motions import DIRECTIONS, MotionConfig
+from systems.model.motions import DIRECTIONS, YAW, MotionConfig
 from systems.model.parameters import YoubotParameters
 from systems.model.validation import check
 from systems.plant.slip_plant import MecanumSlipPlant
@@ -333,7 +333,11 @@ def make_diagnosis_diagram(
         model,
         measurement,
         motion.GetOutputPort("torque_command"),
-        dataclasses.replace(config.bank, motion_decision_s=tables.design.decision_s),
+        dataclasses.replace(
+            config.bank,
+            motion_decision_s=tables.design.decision_s,
+            kind_motion=YAW in directions,
+        ),
         motion_index=motion.GetOutputPort("motion_index"),
         wheel_speeds=plant.GetOutputPort("wheel_speeds"),
     )
@@ -508,7 +512,9 @@ def run_diagnosis(
     fault_class: str = "any",
 ) -> DiagnosisRun:
     """One diagnosis: motion 1 in `first_direction`; the isolator asks for
-    the orthogonal motion 2 only when motion 1 leaves candidates open.
+    the orthogonal motion 2 only when motion 1 leaves candidates open; the
+    bank asks for a turn when it has isolated a set but cannot tell whether
+    it is locked.
 
     `strategy` "tables": the thesis's Table 3-3 on the residuals at the end
     of each motion (`TableIsolator`; `fault_class` "one" uses Table 3-2,
@@ -516,6 +522,8 @@ def run_diagnosis(
     decision points. `start_pose` None: config.start_pose."""
     config = config or DiagnosisConfig()
     directions = (first_direction, fi.second_motion(first_direction))
+    if strategy == "bank":
+        directions += (YAW,)  # the turn, when the bank asks locked or lost
     built, context, t, signals = _simulate(
         config, directions, faulty_wheels, strategy, start_pose, fault_class
     )

@@ -42,12 +42,14 @@ from diagrams.builders import (
     PLANT_OUTPUTS,
     PoseMeasurement,
     add_actuation,
+    add_excitation_planner,
     add_fault_oracle,
     add_hypothesis_bank,
     add_navigation_controller,
     add_plant,
     add_pose_measurement,
     collect_logs,
+    diagnosis_outputs,
     export_outputs,
     exported_outputs,
     log_final_sample,
@@ -187,6 +189,7 @@ def make_drive_loop(
             (max(noise.position_sigma_m, 1e-4), max(noise.heading_sigma_rad, 1e-4)),
         )
         source = add_hypothesis_bank(builder, model, measurement, torque)
+        planner = add_excitation_planner(builder, scenario, source, controller)
         beliefs = {
             "fault_state": "unusable_wheels",
             "wheel_effectiveness": "believed_effectiveness",
@@ -234,8 +237,7 @@ def make_drive_loop(
     outputs["safety"] = controller.GetOutputPort("safety")
     outputs["fault_state"] = source.GetOutputPort("fault_state")
     if isinstance(source, HypothesisBank):
-        for name in ("log_likelihoods", "conclusion_log_likelihoods", "ambiguity"):
-            outputs[name] = source.GetOutputPort(name)
+        outputs.update(diagnosis_outputs(source, planner))
     outputs["measured_pose"] = pose_rx.GetOutputPort("pose")
     outputs["pose_ok"] = pose_rx.GetOutputPort("pose_ok")
     outputs["command_holding"] = encoder.GetOutputPort("holding")

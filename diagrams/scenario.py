@@ -8,6 +8,7 @@ import math
 import os
 
 from diagrams.simulation import SimulationConfig
+from systems.control.excitation import ExcitationConfig
 from systems.control.navigation_controller import (
     ControllerConfig,
     camera_gain_preset,
@@ -198,6 +199,9 @@ class ScenarioConfig:
     #: truth after faults.oracle_delay_s) or "bank" (the hypothesis bank on
     #: the measured poses).
     diagnosis: str = "oracle"
+    #: With the bank: the diagnostic excitations the loop asks for when the
+    #: bank's evidence is missing (systems.diagnosis.excitation_planner).
+    excitation: ExcitationConfig = dataclasses.field(default_factory=ExcitationConfig)
     #: Pose feedback from the ceiling camera (off: the true pose).
     camera: CameraLoopConfig = dataclasses.field(default_factory=CameraLoopConfig)
     #: Time constant of the wheel actuators' torque response [s].
@@ -296,6 +300,7 @@ class ScenarioConfig:
                 "two degrees of freedom for three: set "
                 "control_heading: false"
             )
+        self.excitation.validate()
         if self.diagnosis not in ("oracle", "bank"):
             raise ValueError(
                 f"{self.name}: diagnosis must be 'oracle' or "

@@ -158,12 +158,19 @@ def test_a_lost_diagonal_pair_looks_locked_and_is_not_believed_so():
     assert speeds[[0, 3]].max() < 0.01 * speeds[[1, 2]].min()
     run = run_diagnosis((1, 4), "1a", DiagnosisConfig(), strategy="bank")
     assert run.correct
-    L = run.signals["log_likelihoods"][-1]
+    L = run.signals["log_likelihoods"]
     lead = (
-        L[BANK_HYPOTHESES.index(((1, 4), True))]
-        - L[BANK_HYPOTHESES.index(((1, 4), False))]
+        L[:, BANK_HYPOTHESES.index(((1, 4), True))]
+        - L[:, BANK_HYPOTHESES.index(((1, 4), False))]
     )
-    assert -BankConfig().ambiguity_margin < lead < BankConfig().pair_lock_margin
+    # At the translation's decision point its kind is unresolved, and the
+    # bank asks for the turn, in which a lost pair rolls: lost, surely.
+    decided = np.searchsorted(run.time, run.isolation_time_s)
+    config = BankConfig()
+    assert -config.ambiguity_margin < lead[decided] < config.pair_lock_margin
+    turning = run.signals["motion_index"][:, 0] == 2
+    assert turning.any()
+    assert lead[-1] < -config.kind_margin
     np.testing.assert_array_equal(run.believed_locked, 0.0)
 
 
@@ -268,14 +275,16 @@ def test_a_single_fault_does_not_grow_into_a_pair_at_its_onset():
     assert row["diagnosis.isolation_time_s"] < row["fault_time_s"] + 1.0
 
 
-def _growth_of_a_diagonal_pair(duration_s=12.0):
-    """Scenario 2 with wheels 2 and 3 lost at 5 s, the bank in the loop:
-    the (time, fault set) of each change of the isolated set."""
+def _growth_of_a_diagonal_pair(duration_s=12.0, excitation=False):
+    """Scenario 2 with wheels 2 and 3 lost at 5 s, the bank in the loop (with
+    its excitation planner or without): the (time, fault set) of each change
+    of the isolated set."""
     from diagrams.closed_loop import simulate_scenario
     from diagrams.scenario import load_scenario
 
     scenario = load_scenario("scenario2")
     scenario.diagnosis = "bank"
+    scenario.excitation.enabled = excitation
     scenario.duration_s = duration_s
     scenario.faults.wheels = [2, 3]
     scenario.control_heading = False  # two wheels left: position only
@@ -288,10 +297,11 @@ def _growth_of_a_diagonal_pair(duration_s=12.0):
 def test_a_single_fault_grows_into_the_pair_once_the_pair_has_led_for_the_hold(
     monkeypatch,
 ):
-    # Wheels 2 and 3 fail together while the robot drives. Wheel 2's loss
-    # shows first and is isolated; the controller then drives on wheels 1,
-    # 3, 4, and wheel 3's loss shows: the pair leads, and once it has led
-    # for growth_hold_s the set grows to {2, 3} (and only grows).
+    # Without excitations: wheels 2 and 3 fail together while the robot
+    # drives. Wheel 2's loss shows first and is isolated; the controller then
+    # drives on wheels 1, 3, 4, and wheel 3's loss shows: the pair leads, and
+    # once it has led for growth_hold_s the set grows to {2, 3} (and only
+    # grows).
     (t_one, one), (t_pair, pair) = _growth_of_a_diagonal_pair()
     assert one == (2,) and pair == (2, 3)
     assert 5.0 < t_one < 6.0
@@ -308,3 +318,12 @@ def test_a_single_fault_grows_into_the_pair_once_the_pair_has_led_for_the_hold(
     assert one == (2,) and pair == (2, 3)
     assert t_one_later == pytest.approx(t_one)
     assert t_pair_later - t_pair >= 2.0 - 0.05
+
+
+def test_with_excitations_the_pair_is_isolated_on_the_evidence_of_one():
+    # The same run with the excitation planner: the set changes only at the
+    # end of an excitation (or at the first free-motion isolation), and ends
+    # at the truth.
+    changes = _growth_of_a_diagonal_pair(excitation=True)
+    assert changes[-1][1] == (2, 3)
+    assert all(pair == (2, 3) for _, pair in changes[1:]) or len(changes) <= 3

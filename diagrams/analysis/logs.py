@@ -22,11 +22,21 @@ import dataclasses
 
 import numpy as np
 
+from systems.control.excitation import PLAN
 from systems.diagnosis.hypothesis_bank import BANK_HYPOTHESES, hypothesis_name
 from systems.model.faults import HYPOTHESES
 from systems.model.files import atomic_path
 
 _RECORD = "record_"
+
+#: The units of the fields of an excitation plan (`PLAN`), in its order.
+_PLAN_UNITS = tuple(
+    zip(
+        PLAN.get_fields(),
+        ("0/1", "s", "s", "m/s", "m/s", "rad/s", "index", "-", "-", "-", "-")
+        + ("index", "-"),
+    )
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -125,6 +135,36 @@ SIGNALS = {
         _per_hypothesis("0/1"),
         "1 for each fault set that the bank concludes within its ambiguity "
         "margin of the best conclusion",
+        runs=("scenario",),
+        only="diagnosis: bank",
+    ),
+    "outcome": Signal(
+        ("outcome [-]",),
+        "the bank's outcome: 0 pending, 1 healthy, 2 isolated, 3 inconclusive "
+        "(systems.model.faults.OUTCOMES)",
+        runs=("scenario",),
+        only="diagnosis: bank",
+    ),
+    "detected": Signal(
+        ("detected [0/1]",),
+        "1 once a faulty conclusion has led no fault by the bank's decision "
+        "margin (cleared when an excitation answers no fault)",
+        runs=("scenario",),
+        only="diagnosis: bank",
+    ),
+    "locked_confidence": Signal(
+        ("P(locked) [-]",),
+        "the bank's probability that the isolated set is locked rather than "
+        "lost or weakened (NaN before an isolation)",
+        runs=("scenario",),
+        only="diagnosis: bank",
+    ),
+    "excitation": Signal(
+        tuple(f"{name} [{unit}]" for name, unit in _PLAN_UNITS),
+        "the diagnostic excitation planner's current plan "
+        "(systems.control.excitation.PLAN; docs/active_diagnosis.md): "
+        "active while it runs, its fields kept between excitations; not "
+        "logged with excitation.enabled false",
         runs=("scenario",),
         only="diagnosis: bank",
     ),

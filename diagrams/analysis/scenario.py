@@ -12,8 +12,9 @@ from diagrams.analysis.contact import (
 )
 from diagrams.analysis.logs import Logs
 from diagrams.scenario import ScenarioConfig
+from systems.control.excitation import DIRECTION_NAMES, PLAN, REASONS
 from systems.model.angles import wrap_angle
-from systems.model.faults import goal_progress
+from systems.model.faults import HYPOTHESES, OUTCOMES, PENDING, goal_progress
 from systems.model.motor import MotorCurve
 from vision.estimator import frame_time_summary
 
@@ -315,14 +316,89 @@ def _strike_keys(strike: dict | None) -> dict:
 
 def diagnosis_summary(scenario: ScenarioConfig, logs: Logs) -> dict:
     """Where the controller's fault state came from, the wheels it holds at
-    the end (1..4) and when it first held any."""
-    fault_state = logs["fault_state"]
+    the end (1..4), when it first held any and since when it has held
+    those (after a revision); with the bank, its outcome
+    at the end (`diagnosis_outcome`), its confidence that the isolated set
+    is locked, and the excitations it asked for (`excitation_records`)."""
+    fault_state = logs["fault_state"] > 0.5
     raised = np.flatnonzero(fault_state.any(axis=1))
-    return {
+    # Since when the final set has been held (a revised diagnosis held
+    # another one before).
+    other = np.flatnonzero((fault_state != fault_state[-1]).any(axis=1))
+    held = other[-1] + 1 if other.size else 0
+    summary = {
         "source": scenario.diagnosis,
-        "isolated_wheels": [int(i) + 1 for i in np.flatnonzero(fault_state[-1] > 0.5)],
+        "isolated_wheels": [int(i) + 1 for i in np.flatnonzero(fault_state[-1])],
         "isolation_time_s": float(logs.time[raised[0]]) if raised.size else None,
+        "final_isolation_time_s": float(logs.time[held])
+        if fault_state[-1].any()
+        else None,
     }
+    if "outcome" in logs:
+        confidence = float(logs["locked_confidence"][-1, 0])
+        records = excitation_records(logs)
+        summary.update(
+            outcome=diagnosis_outcome(logs),
+            locked_confidence=confidence if math.isfinite(confidence) else None,
+            excitation_count=len(records),
+            excitation_time_s=float(sum(r["duration_s"] for r in records)),
+            excitations=records,
+        )
+    return summary
+
+
+def diagnosis_outcome(logs: Logs) -> str:
+    """The bank's outcome at the end of a closed-loop run: "isolated",
+    "inconclusive" (so decided, or a detection left open: never rounded to
+    healthy), or "healthy" (no fault ever detected, or a detection that an
+    excitation answered)."""
+    outcome = int(logs["outcome"][-1, 0])
+    if outcome == PENDING:
+        return "inconclusive" if logs["detected"][-1, 0] > 0.5 else "healthy"
+    return OUTCOMES[outcome]
+
+
+def _conclusion_lead(row) -> float:
+    """The best conclusion's log-likelihood lead over the next one."""
+    finite = np.sort(row[np.isfinite(row)])
+    return float(finite[-1] - finite[-2]) if finite.size > 1 else math.inf
+
+
+def excitation_records(logs: Logs) -> list[dict]:
+    """Each excitation the planner started (from the logged plan): its
+    start and duration [s], reason, direction, and the bank's leading
+    conclusion with its lead over the next one just before it started and
+    as it ended."""
+    if "excitation" not in logs:
+        return []
+    plan = logs["excitation"]
+    count = plan[:, PLAN.get_fields().index("count")]
+    starts = np.flatnonzero(np.diff(count, prepend=0.0) > 0.5)
+    records = []
+    likelihoods = logs["conclusion_log_likelihoods"]
+    for i in starts:
+        p = PLAN(plan[i])
+        end = p.start + p.duration
+        before = max(i - 1, 0)
+        after = min(int(np.searchsorted(logs.time, end)), len(logs.time) - 1)
+        records.append(
+            {
+                "start_s": float(p.start),
+                "duration_s": float(p.duration),
+                "reason": REASONS[int(p.reason) - 1],
+                "direction": DIRECTION_NAMES[int(p.direction)],
+                "leader_before": _conclusion_name(likelihoods[before]),
+                "lead_before": _conclusion_lead(likelihoods[before]),
+                "leader_after": _conclusion_name(likelihoods[after]),
+                "lead_after": _conclusion_lead(likelihoods[after]),
+            }
+        )
+    return records
+
+
+def _conclusion_name(row) -> str:
+    wheels = HYPOTHESES[int(np.argmax(np.where(np.isfinite(row), row, -np.inf)))]
+    return "&".join(str(w) for w in wheels) or "none"
 
 
 def camera_estimate_errors(logs: Logs) -> dict:

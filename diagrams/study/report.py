@@ -90,9 +90,13 @@ def fault_time(row) -> float | None:
     faults.strike_time_s); None if they did not strike within the run.
     (Rows written before the summary recorded the strike: the drawn
     fault_time_s.)"""
-    if "faults.strike_time_s" in row:
-        return row["faults.strike_time_s"]
-    return row.get("fault_time_s")
+    t = (
+        row["faults.strike_time_s"]
+        if "faults.strike_time_s" in row
+        else row.get("fault_time_s")
+    )
+    # Rows read back from Parquet hold NaN where the run wrote None.
+    return None if t is None or (isinstance(t, float) and math.isnan(t)) else t
 
 
 def fault_after_arrival(row) -> bool:
@@ -185,7 +189,11 @@ def _natural(name: str):
 
 
 def isolation_delay(row) -> float | None:
-    t = row.get("diagnosis.isolation_time_s")
+    """From the strike to the isolation of the set the run ended with (the
+    first isolation in rows that did not record revisions)."""
+    t = row.get("diagnosis.final_isolation_time_s")
+    if t is None or (isinstance(t, float) and math.isnan(t)):
+        t = row.get("diagnosis.isolation_time_s")
     struck = fault_time(row)
     if t is None or struck is None or row.get("fault_set") == "none":
         return None

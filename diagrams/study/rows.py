@@ -16,6 +16,7 @@ sample, as ``DIR/rows.parquet``. Both read as one table:
 ``pyarrow.dataset.dataset("DIR/rows")``, ``pandas.read_parquet("DIR/rows.parquet")``.
 """
 
+import json
 import os
 
 import pyarrow as pa
@@ -99,6 +100,13 @@ SUMMARY = {
     "diagnosis.source": _S,
     "diagnosis.isolated_wheels": _S,
     "diagnosis.isolation_time_s": _F,
+    "diagnosis.final_isolation_time_s": _F,
+    # With the bank (and its excitations) in the loop.
+    "diagnosis.outcome": _S,
+    "diagnosis.locked_confidence": _F,
+    "diagnosis.excitation_count": _I,
+    "diagnosis.excitation_time_s": _F,
+    "diagnosis.excitations": _S,
     # With the camera in the loop.
     "pose_error_rms_m": _F,
     "pose_error_max_m": _F,
@@ -125,13 +133,16 @@ SCHEMA = pa.schema(
 
 def flatten(prefix: str, value, out: dict):
     """Summary entries as flat columns: numbers, booleans, strings; lists as
-    comma-joined strings; dicts with dotted names."""
+    comma-joined strings (lists of records as JSON); dicts with dotted
+    names."""
     if isinstance(value, dict):
         for k, v in value.items():
             flatten(f"{prefix}{k}.", v, out)
         return
     key = prefix[:-1]
-    if isinstance(value, (list, tuple)):
+    if isinstance(value, (list, tuple)) and any(isinstance(v, dict) for v in value):
+        out[key] = json.dumps(value)  # records: one JSON string
+    elif isinstance(value, (list, tuple)):
         out[key] = ",".join(str(v) for v in value)
     elif isinstance(value, bool) or value is None or isinstance(value, str):
         out[key] = value

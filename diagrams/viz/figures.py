@@ -193,19 +193,20 @@ def _diagnosis_verdict(scenario: ScenarioConfig, summary: dict, struck_s) -> str
     if not isolated:
         return f"nothing isolated; {injected}"
     verdict = "correct" if isolated == truth else "WRONG"
-    return (
-        f"isolated {fault_set_name(isolated)} at "
-        f"{summary['isolation_time_s']:.2f} s ({verdict}); {injected}"
-    )
+    when = f"{summary['isolation_time_s']:.2f} s"
+    final = summary.get("final_isolation_time_s")
+    if final is not None and final > summary["isolation_time_s"]:
+        when += f", revised at {final:.2f} s"
+    return f"isolated {fault_set_name(isolated)} at {when} ({verdict}); {injected}"
 
 
 def diagnosis_figure(scenario: ScenarioConfig, logs: Logs) -> Figure:
     """The diagnosis of a scenario run: the true and the believed fault
     state per wheel, the isolation time and the time to goal; with the
     hypothesis bank as the source, its evidence (each conclusion's lead
-    over its best rival against the decision and ambiguity margins) and
-    the samples where it was inconclusive; the motion requests when
-    logged."""
+    over its best rival against the decision and ambiguity margins), the
+    samples where it was inconclusive and the excitations it asked for;
+    the motion requests when logged."""
     sc, t = scenario, logs.time
     summary = diagnosis_summary(sc, logs)
     believed = logs["fault_state"] > 0.5
@@ -245,6 +246,7 @@ def diagnosis_figure(scenario: ScenarioConfig, logs: Logs) -> Figure:
         isolation_time=isolation,
         goal_time=time_to_goal(sc, logs),
     )
+    _shade_excitations(axes, summary.get("excitations", ()))
     plots.merged_legend(
         axes[0],
         loc="lower right",
@@ -283,6 +285,43 @@ def diagnosis_figure(scenario: ScenarioConfig, logs: Logs) -> Figure:
     )
     fig.tight_layout()
     return fig
+
+
+def _shade_excitations(axes, records):
+    """Each excitation the loop asked for as a band on every panel, labelled
+    on the first with its reason and motion, and on the evidence panel with
+    the leading conclusion and its lead before and after."""
+    for n, r in enumerate(records):
+        start, end = r["start_s"], r["start_s"] + r["duration_s"]
+        for ax in axes:
+            ax.axvspan(
+                start,
+                end,
+                color="tab:cyan",
+                alpha=0.25,
+                lw=0,
+                label="excitation" if n == 0 and ax is axes[0] else None,
+            )
+        axes[0].annotate(
+            f"{r['reason']} {r['direction']}",
+            (end, 1.0),
+            xycoords=("data", "axes fraction"),
+            xytext=(2, -10 - 9 * (n % 3)),
+            textcoords="offset points",
+            fontsize=7,
+            color="tab:blue",
+        )
+        if len(axes) > 1:
+            axes[1].annotate(
+                f"{r['leader_before']} +{r['lead_before']:.0f} -> "
+                f"{r['leader_after']} +{r['lead_after']:.0f}",
+                (end, 0.92 - 0.08 * (n % 3)),
+                xycoords=("data", "axes fraction"),
+                xytext=(2, 0),
+                textcoords="offset points",
+                fontsize=7,
+                color="tab:blue",
+            )
 
 
 def camera_errors_figure(

@@ -28,7 +28,7 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from systems.model.mecanum_model import MecanumModel
-from systems.model.motions import DIRECTIONS, MotionConfig, speed_profile
+from systems.model.motions import DIRECTIONS, YAW, MotionConfig, speed_profile
 
 __all__ = ["DiagnosticMotionController", "MotionConfig", "speed_profile"]
 
@@ -53,9 +53,11 @@ class DiagnosticMotionController(LeafSystem):
     The first motion starts at `start_time_s`. When a motion (rest included)
     is over, the next one in `directions` starts only if
     ``motion_request`` (1) is above 0.5 (the fault isolator's request for a
-    further motion); unconnected, the motions run back to back. Then the
-    controller stops (``motion_index`` -1, zero torque): after the last
-    motion it holds still whatever the diagnosis says.
+    further motion); unconnected, the motions run back to back. The turn
+    (`systems.model.motions.YAW`, when in `directions`) runs only when the
+    request is 2 (the bank's question locked or lost), whatever motion it
+    follows. Then the controller stops (``motion_index`` -1, zero torque):
+    after the last motion it holds still whatever the diagnosis says.
 
     - ``measured_wheel_speeds`` (4, rad/s): the wheel encoders, read at the
       start of each motion for the start velocity v0 (unconnected: the
@@ -75,13 +77,20 @@ class DiagnosticMotionController(LeafSystem):
         self._model = model
         self._config = (config or MotionConfig()).validate()
         for d in directions:
-            if d not in DIRECTIONS:
+            if d not in DIRECTIONS and d != YAW:
                 raise ValueError(
-                    f"diagnostic direction {d!r} is not one of {', '.join(DIRECTIONS)}"
+                    f"diagnostic direction {d!r} is not one of "
+                    f"{', '.join(DIRECTIONS)}, {YAW}"
                 )
         if not directions:
             raise ValueError("directions must name at least one motion")
-        self._directions = [np.array(DIRECTIONS[d] + (0.0,)) for d in directions]
+        # The turn: yaw rate per unit of speed that turns the wheels as fast.
+        turn = np.array([0.0, 0.0, 1.0 / np.abs(model.H[:, 2]).max()])
+        self._directions = [
+            turn if d == YAW else np.array(DIRECTIONS[d] + (0.0,)) for d in directions
+        ]
+        #: Where the turn is in `directions` (None: not there).
+        self._turn = list(directions).index(YAW) if YAW in directions else None
         self._request = self.DeclareVectorInputPort("motion_request", 1)
         self._wheel_speeds = self.DeclareVectorInputPort("measured_wheel_speeds", 4)
         # Two discrete-state groups: the sequence (active motion, -1: none;
@@ -124,12 +133,16 @@ class DiagnosticMotionController(LeafSystem):
             if t >= start - 1e-9:
                 k, start, started = 0, t, True
         elif t - start >= self._config.duration_s - 1e-9:
-            wanted = (
-                not self._request.HasValue(context)
-                or self._request.Eval(context)[0] > 0.5
+            request = (
+                self._request.Eval(context)[0] if self._request.HasValue(context) else 1
             )
-            if wanted and k + 1 < len(self._directions):
-                k, start, started = k + 1, t, True
+            following = k + 1 if k + 1 < len(self._directions) else None
+            if following == self._turn:
+                following = None  # the turn runs only when asked for
+            if request > 1.5 and self._turn is not None and k != self._turn:
+                k, start, started = self._turn, t, True
+            elif request > 0.5 and following is not None:
+                k, start, started = following, t, True
             else:
                 k, over = -1, 1.0
         if started:

@@ -96,6 +96,7 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from systems.control.allocation import TractionAllocator
+from systems.control.excitation import PLAN, PLAN_SIZE, ExcitationLaw
 from systems.control.navigation_function import (
     NavigationFunction,
     Workspace,
@@ -415,6 +416,7 @@ class NavigationFunctionController(LeafSystem):
         - fault_state
         - wheel_effectiveness (optional)
         - wheel_locked (optional)
+        - excitation (optional)
         output_ports:
         - torque_command
         - safety
@@ -429,6 +431,10 @@ class NavigationFunctionController(LeafSystem):
     - ``wheel_locked`` (4, optional): 1 for each wheel believed locked (its
       rotor stuck); such a wheel counts as faulty and constrains the motion.
       Unconnected: none.
+    - ``excitation`` (optional, `systems.control.excitation.PLAN`): a
+      diagnostic excitation asked by an excitation planner; while one runs,
+      the torques are its law's (`excitation_law`) instead of the
+      navigation's. Unconnected (or without a law): never.
     - ``torque_command`` (4, N m): zero-order hold of the command computed
       every `period_s`; zero on the wheels believed faulty. With the thesis
       allocation it is scaled down as a whole to the torque limit; with the
@@ -450,9 +456,11 @@ class NavigationFunctionController(LeafSystem):
         control_heading: bool = True,
         allow_blocked_passages: bool = False,
         feedback_latency_s: float = 0.0,
+        excitation_law: ExcitationLaw | None = None,
     ):
         super().__init__()
         self._model = model
+        self._excitation_law = excitation_law
         self._config = (config or ControllerConfig()).validate()
         self._limit = model.params.torque_limit_Nm
         self._motor = MotorCurve(model.params)
@@ -511,6 +519,7 @@ class NavigationFunctionController(LeafSystem):
         self._faults = self.DeclareVectorInputPort("fault_state", 4)
         self._effectiveness = self.DeclareVectorInputPort("wheel_effectiveness", 4)
         self._locked = self.DeclareVectorInputPort("wheel_locked", 4)
+        self._excitation = self.DeclareVectorInputPort("excitation", PLAN_SIZE)
         self._torques = self.DeclareDiscreteState(4)
         self.DeclarePeriodicDiscreteUpdateEvent(
             self._config.period_s, 0.0, self._update
@@ -533,7 +542,32 @@ class NavigationFunctionController(LeafSystem):
         for nf in self._nf:
             nf.check_start(pose)
 
+    @property
+    def wheel_speed_cap_radps(self) -> float:
+        """The cap on the wheel speeds that its demands ask for [rad/s]."""
+        return self._wheel_speed_cap
+
+    @property
+    def excitation_law(self) -> ExcitationLaw | None:
+        """The law of the diagnostic excitations it drives (None: it takes
+        none)."""
+        return self._excitation_law
+
     def _update(self, context, discrete_state):
+        if self._excitation_law is not None and self._excitation.HasValue(context):
+            plan = self._excitation.Eval(context)
+            t = context.get_time()
+            if plan[0] > 0.5 and t < plan[1] + plan[2]:
+                # A diagnostic excitation (systems.control.excitation) instead
+                # of the navigation law while it runs.
+                tau = self._excitation_law.torques(
+                    PLAN(plan), t, self._velocity.Eval(context)
+                )
+                discrete_state.get_mutable_vector(self._torques).SetFromVector(tau)
+                discrete_state.get_mutable_vector(self._safety_state).SetFromVector(
+                    (0.0, math.nan)
+                )
+                return
         faults = self._faults.Eval(context)
         effectiveness = (
             self._effectiveness.Eval(context)

@@ -38,7 +38,9 @@ conclusion leads, a request for the next motion and after the last one
 "inconclusive" with the conclusions left. During free motion (no motion
 index) it watches on and reports a fault set once one leads, and a larger
 one if that leads later for `growth_hold_s` (the second wheel of a pair may
-show only once the controller stops using the first). The isolated wheels are reported locked
+show only once the controller stops using the first); with an excitation
+planner in the loop (its ``excitation`` input), the set is revised only on
+the evidence at the end of an excitation (`systems.diagnosis.excitation_planner`). The isolated wheels are reported locked
 when a locked hypothesis of that set is within `ambiguity_margin` of the
 set's best (the conservative reading: a controller that treats a lost
 wheel as locked still moves, one that pushes against a locked wheel makes
@@ -123,6 +125,9 @@ class BankConfig:
     #: An isolated wheel estimated below this is unusable for the
     #: controller (``unusable_wheels``); above it, used with its estimate.
     usable_above: float = 0.3
+    #: ... and only when that holds this many standard deviations below
+    #: the estimate.
+    usable_sigmas: float = 2.0
     #: Prior of the effectiveness of a wheel that a hypothesis holds faulty.
     effectiveness_prior: float = 0.5
     effectiveness_prior_sigma: float = 0.35
@@ -142,6 +147,14 @@ class BankConfig:
     #: locked hypothesis leads by up to about a decision margin, an
     #: adjacent locked pair's by a hundred.
     pair_lock_margin: float = 36.0
+    #: An isolated set's kind is unresolved while its locked hypothesis
+    #: neither trails the lost or weakened ones by this nor leads them by it
+    #: (a pair: by pair_lock_margin): `kind_unresolved`.
+    kind_margin: float = 12.0
+    #: With diagnostic motions: ask for the turn (motion_request 2) when a
+    #: set is isolated with its kind unresolved (the diagram builder sets it
+    #: when the motion controller has the turn).
+    kind_motion: bool = False
     #: Prior standard deviation of the mass-and-yaw-inertia scale and of the
     #: axle-damping scale (both 1 nominal): the model error tolerated.
     mass_scale_sigma: float = 0.05
@@ -172,6 +185,7 @@ class BankConfig:
                 "lock_recovery_rate",
                 "lock_onset_margin",
                 "pair_lock_margin",
+                "kind_margin",
                 "growth_hold_s",
             ),
         )
@@ -183,7 +197,13 @@ class BankConfig:
             "in (0, 1)",
             lambda v: 0 < v < 1,
         )
-        check_fields(self, "bank.", ("effectiveness_drift",), ">= 0", lambda v: v >= 0)
+        check_fields(
+            self,
+            "bank.",
+            ("effectiveness_drift", "usable_sigmas"),
+            ">= 0",
+            lambda v: v >= 0,
+        )
         check_fields(
             self,
             "bank.",
@@ -214,6 +234,8 @@ _Status = namedview(
         "detected",
         "growing_set",
         "growing_since",
+        "excitation_active",
+        "locked_lead",
     ],
 )
 
@@ -261,7 +283,17 @@ class HypothesisBank(LeafSystem):
       (v = J_V phi_dot); unconnected, the robot is taken to start at rest.
     - ``motion_index`` (1, optional): the diagnostic motion running; with
       it the bank decides at `motion_decision_s` into each motion, and
-      raises ``motion_request`` when no conclusion leads there.
+      raises ``motion_request`` when no conclusion leads there (1), or, with
+      `kind_motion`, to 2 when it isolates a set whose kind is unresolved
+      (the turn).
+    - ``excitation`` (2, optional): an excitation planner's
+      (`systems.diagnosis.excitation_planner`): whether an excitation runs
+      and whether it is the last. Connected, a free-motion diagnosis is
+      revised only at the end of an excitation (to a faulty set that leads
+      by the decision margin there), a detection that an excitation answers
+      "no fault" is cleared, one left open after the last is inconclusive,
+      and the free-effectiveness hypotheses restart at a fault's onset as
+      the locked ones do (`_restart_lagging_faults`).
     - ``outcome`` (1): PENDING, HEALTHY, ISOLATED or INCONCLUSIVE
       (`systems.model.faults`). During free motion only PENDING or
       ISOLATED (no motion ends a free-motion diagnosis).
@@ -280,7 +312,8 @@ class HypothesisBank(LeafSystem):
     - ``unusable_wheels`` (4), ``believed_effectiveness`` (4): what a
       controller that keeps using a weakened wheel reads (the closed loop
       feeds them to its ``fault_state`` and ``wheel_effectiveness``): the
-      isolated wheels that are locked or estimated below `usable_above`;
+      isolated wheels that are locked or estimated below `usable_above`
+      (within `usable_sigmas` standard deviations);
       the decided estimate of each isolated wheel in steps of 0.05 (1
       elsewhere and before any decision).
     - ``log_likelihoods`` (21): the windowed log-likelihoods, in the order
@@ -294,6 +327,10 @@ class HypothesisBank(LeafSystem):
     - ``ambiguity`` (11): over `HYPOTHESES`, the conclusions within
       `ambiguity_margin` of the best (frozen at the decision).
     - ``decided`` (1): 1 once the outcome is no longer pending.
+    - ``filter_means`` (21 x 12): the filters' states, hypothesis-major.
+    - ``locked_confidence`` (1): the probability that the isolated set is
+      locked rather than lost or weakened, from its locked hypothesis's
+      lead (nan before an isolation).
     - ``detected`` (1): 1 once a faulty conclusion has led "no fault" by
       `decision_margin`.
     """
@@ -317,13 +354,21 @@ class HypothesisBank(LeafSystem):
             [fault_mask(h) * locked for h, locked in BANK_HYPOTHESES]
         )
         self._locked_index = np.flatnonzero(self._locked.any(axis=1))
+        self._fault_index = np.flatnonzero(self._faulty.any(axis=1))
         #: Per number of locked wheels (1, 2): the hypotheses' indices and
         #: the rows H_L (g, k, 3) of their locked wheels' speeds.
         self._lock_groups = []
+        #: Per number of locked wheels k: the rows H_L (n, k, 3) of every
+        #: hypothesis (zero for the others), for `accelerations` of a stack
+        #: of any hypotheses.
+        self._lock_count = self._locked.sum(axis=1).astype(int)
+        self._lock_rows = {}
         for k in (1, 2):
-            index = np.flatnonzero(self._locked.sum(axis=1) == k)
+            index = np.flatnonzero(self._lock_count == k)
             rows = np.array([model.H[np.flatnonzero(self._locked[i])] for i in index])
             self._lock_groups.append((index, rows, rows.transpose(0, 2, 1)))
+            self._lock_rows[k] = np.zeros((n, k, 3))
+            self._lock_rows[k][index] = rows
         #: (n, 12): 1 for each state a hypothesis estimates.
         self._free = np.ones((n, NUM_STATES))
         self._free[:, EFFECTIVENESS] = self._faulty
@@ -346,6 +391,7 @@ class HypothesisBank(LeafSystem):
         self._motion = self.DeclareVectorInputPort("motion_index", 1)
         self._valid = self.DeclareVectorInputPort("valid", 1)
         self._wheel_speeds = self.DeclareVectorInputPort("measured_wheel_speeds", 4)
+        self._excitation = self.DeclareVectorInputPort("excitation", 2)
         # Discrete-state groups: the filters' means and covariances, their
         # windowed log-likelihoods, the torques read at the last two
         # updates, the status, the candidates, the fault state and the
@@ -358,6 +404,7 @@ class HypothesisBank(LeafSystem):
         self._torques = self.DeclareDiscreteState(8)
         status = _Status(np.zeros(len(_Status.get_fields())))
         status.motion, status.outcome, status.decision_time = -1, PENDING, math.nan
+        status.locked_lead = math.nan
         self._status = self.DeclareDiscreteState(status[:])
         self._candidates = self.DeclareDiscreteState(len(HYPOTHESES))
         self._fault_state = self.DeclareDiscreteState(NUM_WHEELS)
@@ -377,6 +424,7 @@ class HypothesisBank(LeafSystem):
             ("wheel_locked", self._wheel_locked),
             ("unusable_wheels", self._unusable),
             ("believed_effectiveness", self._believed_effectiveness),
+            ("filter_means", self._means),
         ):
             self.DeclareStateOutputPort(name, group)
         ticket = {self.xd_ticket()}
@@ -385,6 +433,7 @@ class HypothesisBank(LeafSystem):
             ("decided", lambda s: float(s.outcome != PENDING)),
             ("outcome", lambda s: s.outcome),
             ("detected", lambda s: s.detected),
+            ("locked_confidence", lambda s: _confidence(s.locked_lead)),
         ):
             self.DeclareVectorOutputPort(
                 name,
@@ -398,6 +447,11 @@ class HypothesisBank(LeafSystem):
     @property
     def config(self) -> BankConfig:
         return self._config
+
+    @property
+    def period_s(self) -> float:
+        """The filters' sample period [s] (the pose measurement's)."""
+        return self._period
 
     def decision_time(self, context) -> float:
         """When the bank decided (nan: not yet)."""
@@ -426,13 +480,16 @@ class HypothesisBank(LeafSystem):
         P = (self._free * sigma**2)[:, :, None] * np.eye(NUM_STATES)
         return X, P
 
-    def accelerations(self, X, tau):
+    def accelerations(self, X, tau, hypotheses=None):
         """Body accelerations (n, 3) of states X (n, 12) under the commanded
-        torques `tau` (4), and the pieces of their Jacobian: M(mu)^-1
-        (n, 3, 3), the Coriolis terms C(v) (n, 3) and, per lock group of
-        `_lock_groups`, the projection Pi (g, 3, 3) of the free accelerations
-        onto the constraint and the constraint's pull-back gain (g, 3, 3):
-        a = Pi M^-1 f - beta M^-1 H_L^T (H_L M^-1 H_L^T)^-1 H_L v."""
+        torques `tau` (4, or a row (n, 4) for each), and the pieces of their
+        Jacobian: M(mu)^-1 (n, 3, 3), the Coriolis terms C(v) (n, 3) and,
+        per lock group of `_lock_groups`, the projection Pi (g, 3, 3) of the
+        free accelerations onto the constraint and the constraint's
+        pull-back gain (g, 3, 3):
+        a = Pi M^-1 f - beta M^-1 H_L^T (H_L M^-1 H_L^T)^-1 H_L v.
+        X holds the bank's hypotheses in order, or those of the indices
+        `hypotheses` (n) into `BANK_HYPOTHESES`."""
         model = self.model
         v = X[:, VELOCITY]
         mu, delta = X[:, MASS], X[:, DAMPING]
@@ -448,7 +505,7 @@ class HypothesisBank(LeafSystem):
         a = np.einsum("kij,kj->ki", M_inv, force)
         beta = self._config.lock_recovery_rate
         projections = []
-        for index, H, H_T in self._lock_groups:
+        for index, H, H_T in self._lock_groups_of(hypotheses):
             MH = M_inv[index] @ H_T
             gain = MH @ np.linalg.inv(H @ MH)  # M^-1 H^T (H M^-1 H^T)^-1
             pull = beta * (gain @ H)
@@ -459,15 +516,44 @@ class HypothesisBank(LeafSystem):
             projections.append((index, projection, pull))
         return a, M_inv, coriolis, projections
 
-    def _rate(self, X, tau):
+    def _lock_groups_of(self, hypotheses):
+        """`_lock_groups` for the stack of hypotheses `hypotheses` (None:
+        the bank's own)."""
+        if hypotheses is None:
+            return self._lock_groups
+        groups = []
+        for k, rows in self._lock_rows.items():
+            index = np.flatnonzero(self._lock_count[hypotheses] == k)
+            if index.size:
+                H = rows[hypotheses[index]]
+                groups.append((index, H, H.transpose(0, 2, 1)))
+        return groups
+
+    def _rate(self, X, tau, hypotheses=None):
         c, s = np.cos(X[:, 2]), np.sin(X[:, 2])
         v = X[:, VELOCITY]
         out = np.zeros_like(X)
         out[:, 0] = c * v[:, 0] - s * v[:, 1]
         out[:, 1] = s * v[:, 0] + c * v[:, 1]
         out[:, 2] = v[:, 2]
-        out[:, VELOCITY] = self.accelerations(X, tau)[0]
+        out[:, VELOCITY] = self.accelerations(X, tau, hypotheses)[0]
         return out
+
+    def rollout(self, X, hypotheses, torques, steps: int):
+        """Poses (steps, n, 3) and body velocities (steps, n, 3) that the
+        models of `hypotheses` (n indices into `BANK_HYPOTHESES`) predict
+        from states X (n, 12) over `steps` periods, under the torques
+        `torques(k, X)` (n, 4) commanded at the start of step k from the
+        predicted states (the filters' prediction, without measurements)."""
+        dt = self._period
+        poses = np.empty((steps,) + X[:, POSE].shape)
+        velocities = np.empty_like(poses)
+        for k in range(steps):
+            tau = torques(k, X)
+            half = X + 0.5 * dt * self._rate(X, tau, hypotheses)
+            X = X + dt * self._rate(half, tau, hypotheses)
+            poses[k], velocities[k] = X[:, POSE], X[:, VELOCITY]
+        return poses, velocities
 
     def jacobian(self, X, tau, pull_back=True):
         """d(rate)/dX (n, 12, 12) at states X under torques `tau`; without
@@ -524,25 +610,44 @@ class HypothesisBank(LeafSystem):
             for k, (h, locked) in enumerate(BANK_HYPOTHESES)
         ]
 
-    def _believed_locked(self, concluded, L, wheels) -> np.ndarray:
-        """The locked mask reported with an isolated set `wheels` (see the
-        module doc): the set when its locked hypothesis's lead over the
-        other hypotheses concluding it is at least -`ambiguity_margin` for
-        one wheel (conservative: a controller that holds a lost wheel still
-        keeps two degrees of freedom), `pair_lock_margin` for a pair (two
-        locked wheels leave one: believed only on strong evidence)."""
-        c = self._config
+    def locked_lead(self, concluded, L, wheels) -> float:
+        """The log-likelihood lead of the locked hypothesis of the set
+        `wheels` over the other hypotheses that conclude that set (lost or
+        weakened wheels): +inf without a rival, nan without that locked
+        hypothesis (for the empty set). From each hypothesis's conclusion
+        (`conclusions`) and windowed log-likelihoods `L`."""
         concluding = [k for k, g in enumerate(concluded) if g == tuple(wheels)]
         locked = [k for k in concluding if BANK_HYPOTHESES[k][1]]
         if not locked:
-            return np.zeros(NUM_WHEELS)
+            return math.nan
         rivals = [L[k] for k in concluding if k != locked[0]]
-        lead = L[locked[0]] - max(rivals, default=-math.inf)
+        return L[locked[0]] - max(rivals, default=-math.inf)
+
+    def kind_unresolved(self, wheels, lead) -> bool:
+        """Whether the set `wheels` whose locked hypothesis leads by `lead`
+        (`locked_lead`) is neither surely lost nor surely locked."""
+        c = self._config
+        believed = c.pair_lock_margin if len(wheels) > 1 else c.kind_margin
+        return math.isfinite(lead) and -c.kind_margin < lead < believed
+
+    def _believed_locked(self, wheels, lead, believed: bool) -> np.ndarray:
+        """The locked mask reported with an isolated set `wheels` whose
+        locked hypothesis leads by `lead` (`locked_lead`; see the module
+        doc): the set when that lead is at least -`ambiguity_margin` for
+        one wheel (conservative: a controller that holds a lost wheel still
+        keeps two degrees of freedom), `pair_lock_margin` for a pair (two
+        locked wheels leave one: believed only on strong evidence). A set
+        `believed` locked stays so until its lead falls `kind_margin` below
+        that: at rest the forgetting wears the evidence away, not the
+        fault."""
+        c = self._config
         needed = -c.ambiguity_margin if len(wheels) == 1 else c.pair_lock_margin
+        if believed:
+            needed -= c.kind_margin
         return fault_mask(wheels) if lead >= needed else np.zeros(NUM_WHEELS)
 
     @staticmethod
-    def _groups(concluded, L):
+    def groups(concluded, L):
         """{conclusion: (best log-likelihood, index of its best hypothesis)},
         from each hypothesis's conclusion (`conclusions`)."""
         groups = {}
@@ -571,6 +676,34 @@ class HypothesisBank(LeafSystem):
         L[lagging] = -margin
         penalties[lagging] = margin
 
+    def _restart_lagging_faults(self, X, P, L, penalties):
+        """In free motion a wheel may fail at any time too: a hypothesis
+        with free effectiveness that lags the leader by more than
+        `lock_onset_margin` restarts from the leader's state with its
+        faulty wheels' effectiveness back at the prior, at that lag (as
+        `_restart_lagging_locks`). Without it, a hypothesis whose wheels
+        were seen healthy for a while holds their effectiveness near 1 with
+        a small variance and follows the fault only at the drift's pace,
+        while a wrong set, less well seen, leads for a moment."""
+        c = self._config
+        margin = c.lock_onset_margin
+        lagging = self._fault_index[L[self._fault_index] < -margin]
+        if lagging.size == 0:
+            return
+        leader = int(np.argmax(L))
+        faulty = self._faulty[lagging]
+        X[lagging] = X[leader]
+        X[lagging, EFFECTIVENESS] = np.where(faulty > 0, c.effectiveness_prior, 1.0)
+        P[lagging] = P[leader] * self._free_pairs[lagging]
+        P[lagging, EFFECTIVENESS, :] = 0.0
+        P[lagging, :, EFFECTIVENESS] = 0.0
+        diagonal = np.arange(EFFECTIVENESS.start, EFFECTIVENESS.stop)
+        P[lagging[:, None], diagonal, diagonal] = (
+            faulty * c.effectiveness_prior_sigma**2
+        )
+        L[lagging] = -margin
+        penalties[lagging] = margin
+
     def _update(self, context, discrete_state):
         def group(index):
             return context.get_discrete_state(index).value().copy()
@@ -587,6 +720,14 @@ class HypothesisBank(LeafSystem):
         )
         if motion != status.motion:
             status.motion, status.motion_start, status.evaluated = motion, t, 0.0
+        # An excitation planner's (systems.diagnosis.excitation_planner):
+        # whether an excitation runs and whether it is the last one.
+        asked = self._excitation.HasValue(context)
+        ended = final = False
+        if asked:
+            active, final = (self._excitation.Eval(context) > 0.5).tolist()
+            ended = status.excitation_active > 0.5 and not active
+            status.excitation_active = float(active)
         tau_now = self._tau.Eval(context)
         if not status.initialized:
             velocity = (
@@ -635,6 +776,8 @@ class HypothesisBank(LeafSystem):
             )
             L -= L.max()  # keep them bounded; only differences matter
             self._restart_lagging_locks(X, P, L, penalties)
+            if asked and motion < 0:
+                self._restart_lagging_faults(X, P, L, penalties)
             store(self._onset_penalties, penalties)
         X[:, 6:] = np.clip(X[:, 6:], _LOWER, _UPPER)
         store(self._means, X.ravel())
@@ -643,7 +786,7 @@ class HypothesisBank(LeafSystem):
         store(self._torques, np.concatenate([tau_now, previous[:4]]))
 
         concluded = self.conclusions(X)
-        groups = self._groups(concluded, L)
+        groups = self.groups(concluded, L)
         store(
             self._conclusion_likelihoods,
             [groups.get(h, (-math.inf,))[0] for h in HYPOTHESES],
@@ -664,8 +807,28 @@ class HypothesisBank(LeafSystem):
             ]
             store(self._candidates, _hypothesis_mask(candidates))
             self._decide(status, motion, t, best, lead, candidates, discrete_state)
+            if (
+                c.kind_motion
+                and motion >= 0
+                and status.outcome == ISOLATED
+                and status.decision_time == t
+                and self.kind_unresolved(best, self.locked_lead(concluded, L, best))
+            ):
+                status.motion_request = 2.0  # the turn: locked or lost?
+            if ended and status.outcome == PENDING:
+                self._after_excitation(
+                    status, t, best, lead, candidates, final, discrete_state
+                )
         elif status.outcome == ISOLATED and motion < 0 and status.used_motions == 0:
-            self._grow(status, t, best, lead, context, discrete_state)
+            if not asked:
+                self._grow(status, t, best, lead, context, discrete_state)
+            elif ended and best and lead > c.decision_margin:
+                # An excitation asked whether the isolated set is the right
+                # one: a faulty set that leads every other by the decision
+                # margin at its end replaces it (grown, shrunk or another).
+                discrete_state.get_mutable_vector(self._fault_state).SetFromVector(
+                    fault_mask(best)
+                )
         if status.outcome != PENDING:
             # After the decision: the estimate of the decided conclusion.
             decided = self._decided(context, discrete_state)
@@ -677,7 +840,13 @@ class HypothesisBank(LeafSystem):
             )
             isolated = fault_mask(decided)
             if status.outcome == ISOLATED:
-                locked = self._believed_locked(concluded, L, decided)
+                status.locked_lead = self.locked_lead(concluded, L, decided)
+                was_locked = context.get_discrete_state(self._wheel_locked).value()
+                locked = self._believed_locked(
+                    decided,
+                    status.locked_lead,
+                    bool((was_locked @ isolated) == len(decided) > 0),
+                )
                 # In steps of 0.05: the controller prepares one set-up per
                 # belief, so a belief that moves at every sample would cost
                 # it a new one each time.
@@ -686,7 +855,12 @@ class HypothesisBank(LeafSystem):
                 believed[locked > 0] = 0.0
                 store(self._wheel_locked, locked)
                 store(self._believed_effectiveness, believed)
-                isolated *= (believed < c.usable_above) | (locked > 0)
+                # Usable only when surely so: a lost wheel whose estimate
+                # has not come down yet, driven with 1 / e times its share,
+                # would make the whole robot lurch.
+                sigma = np.sqrt(np.maximum(P[k].diagonal()[EFFECTIVENESS], 0.0))
+                doubtful = estimate - c.usable_sigmas * sigma < c.usable_above
+                isolated *= (believed < c.usable_above) | doubtful | (locked > 0)
             # Inconclusive: no wheel that a candidate holds faulty is relied on.
             store(self._unusable, isolated)
         store(self._status, status[:])
@@ -712,6 +886,22 @@ class HypothesisBank(LeafSystem):
                 fault_mask(best)
             )
             status.growing_set = 0.0
+
+    def _after_excitation(
+        self, status, t, best, lead, candidates, final, discrete_state
+    ):
+        """An excitation ended with no fault isolated: "no fault" leading by
+        the decision margin clears the detection (the question was asked
+        and answered); after the last one, a detection left open is
+        inconclusive."""
+        c = self._config
+        if not best and lead > c.decision_margin:
+            status.detected = 0.0
+        elif final and status.detected:
+            status.outcome, status.decision_time = INCONCLUSIVE, t
+            discrete_state.get_mutable_vector(self._fault_state).SetFromVector(
+                fault_mask(sorted({w for g in candidates for w in g}))
+            )
 
     def _decided(self, context, discrete_state=None) -> tuple[int, ...]:
         """The isolated fault set (1-based wheels), from the state being
@@ -747,6 +937,14 @@ class HypothesisBank(LeafSystem):
             status.motion_request = 1.0
         else:
             finish(INCONCLUSIVE, sorted({w for g in candidates for w in g}))
+
+
+def _confidence(locked_lead: float) -> float:
+    """P(locked | locked or not) of the isolated set from its locked
+    hypothesis's log-likelihood lead (nan before an isolation)."""
+    if math.isnan(locked_lead):
+        return math.nan
+    return 0.5 * (1.0 + math.tanh(0.5 * locked_lead))  # logistic, overflow-free
 
 
 def _hypothesis_mask(conclusions) -> np.ndarray:

@@ -7,6 +7,11 @@ import dataclasses
 from systems.model.validation import check_fields
 
 DIRECTIONS = {"1a": (1.0, 0.0), "1b": (-1.0, 0.0), "2a": (0.0, 1.0), "2b": (0.0, -1.0)}
+#: The kind motion: a turn on the spot, asked by the hypothesis bank when it
+#: has isolated a set but cannot tell a locked one from a lost one (a lost
+#: diagonal pair pushed along its diagonal looks locked; a turn needs every
+#: wheel to roll). Its wheels turn as fast as a translation's.
+YAW = "3a"
 #: The motion orthogonal to each direction (the thesis's second motion).
 ORTHOGONAL = {"1a": "2a", "1b": "2b", "2a": "1a", "2b": "1b"}
 
