@@ -69,7 +69,7 @@ from systems.diagnosis.hypothesis_bank import (
     HypothesisBank,
 )
 from systems.model.angles import wrap_angle
-from systems.model.faults import ISOLATED, PENDING
+from systems.model.faults import INCONCLUSIVE, ISOLATED, PENDING
 
 UNISOLATED, REVISION, AMBIGUOUS, KIND, HEALTH_CHECK = (
     REASONS.index(r) + 1 for r in REASONS
@@ -208,20 +208,23 @@ class ExcitationPlanner(LeafSystem):
         ).value()
         if plan.active and t >= plan.start + plan.duration - 1e-9:
             plan.active, last_end = 0.0, t
-        evidence = self._evidence(context)
         if math.isnan(detected_at) and self._detected.Eval(context)[0] > 0.5:
             detected_at = t
+        if plan.active or plan.count >= c.max_requests:
+            # No question can be asked now.
+            discrete_state.get_mutable_vector(self._plan).SetFromVector(plan[:])
+            discrete_state.get_mutable_vector(self._clock).SetFromVector(
+                [since, last_end, checked, detected_at]
+            )
+            return
+        evidence = self._evidence(context)
         # Since when the evidence has been unresolved (a detection not
         # isolated, an isolated set not leading by the decision margin).
         if evidence.question not in (UNISOLATED, AMBIGUOUS, KIND):
             since = math.nan
         elif math.isnan(since):
             since = t
-        if (
-            not plan.active
-            and plan.count < c.max_requests
-            and t - last_end >= c.cooldown_s - 1e-9
-        ):
+        if t - last_end >= c.cooldown_s - 1e-9:
             reason = evidence.question
             if (
                 reason in (UNISOLATED, AMBIGUOUS, KIND)
@@ -250,6 +253,21 @@ class ExcitationPlanner(LeafSystem):
         bank = self._bank
         X = self._means.Eval(context).reshape(len(BANK_HYPOTHESES), NUM_STATES)
         L = self._likelihoods.Eval(context)
+        outcome = int(self._outcome.Eval(context)[0])
+        evidence = _Evidence(
+            X,
+            L,
+            outcome,
+            None,
+            [],
+            self._effectiveness.Eval(context).copy(),
+            self._unusable.Eval(context).copy(),
+        )
+        detected = self._detected.Eval(context)[0] > 0.5
+        if outcome == INCONCLUSIVE or (
+            outcome == PENDING and not detected and not c.health_check_at_goal
+        ):
+            return evidence  # no question (the fault-free run's every sample)
         concluded = bank.conclusions(X)
         groups = bank.groups(concluded, L)
         ranked = sorted(groups.items(), key=lambda item: -item[1][0])
@@ -257,20 +275,11 @@ class ExcitationPlanner(LeafSystem):
         # price (the bank's lock_onset_margin) has explained nothing yet.
         plausible = -bank.config.lock_onset_margin + 1e-6
         leading = [k for _, (l, k) in ranked[: c.competitors] if l > plausible]
-        outcome = int(self._outcome.Eval(context)[0])
-        evidence = _Evidence(
-            X,
-            L,
-            outcome,
-            None,
-            leading,
-            self._effectiveness.Eval(context).copy(),
-            self._unusable.Eval(context).copy(),
-        )
+        evidence.competitors = leading
         best, (best_L, best_k) = ranked[0]
         lead = best_L - ranked[1][1][0] if len(ranked) > 1 else math.inf
         if outcome == PENDING:
-            if self._detected.Eval(context)[0] > 0.5:
+            if detected:
                 evidence.question = UNISOLATED
             return evidence
         if outcome != ISOLATED:
