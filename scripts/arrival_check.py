@@ -18,6 +18,13 @@ rest (|u| < 0.01 m/s) farther than 0.1 m from the goal; it collides when
 its clearance goes negative. Prints, per law: runs, arrival rate, stalls,
 collisions, time-to-goal quantiles, the certified k's.
 
+`--gates`: each world starts with a gate, two obstacles (radius 0.2-0.4 m)
+whose gap is 0.71-0.8 m (the robot is 0.7 m wide), centred within 1 m of
+the wall's centre at a random orientation, and adds 1-3 obstacles as
+above: narrow passages, where the certified k is large.
+`--approach-deceleration A`: the certified law's approach brake
+(`controller.approach_deceleration_mps2`; 0: off).
+
 `--kinematic`: the position-only flow along the descent's direction at
 0.5 m/s (thesis: descent = grad phi with k = 2; certified: the log-form
 field w with the certified k, plus the controller's saddle push), 1 cm
@@ -51,11 +58,29 @@ from systems.control.navigation_controller import ControllerConfig  # noqa: E402
 WORKSPACE_RADIUS_M = 2.5
 
 
-def draw_world(rng, base) -> WorkspaceConfig:
-    """An admissible world of 3-5 obstacles (the scenario's checks)."""
+def draw_gate(rng) -> list:
+    """Two obstacles with a gap of 0.71-0.8 m between them."""
+    r1, r2 = rng.uniform(0.2, 0.4, size=2)
+    gap = rng.uniform(0.71, 0.8)
+    r = math.sqrt(rng.uniform(0.0, 1.0))
+    a = rng.uniform(-math.pi, math.pi)
+    cx, cy = r * math.cos(a), r * math.sin(a)
+    b = rng.uniform(-math.pi, math.pi)
+    ux, uy = math.cos(b), math.sin(b)
+    # The gap's middle at (cx, cy), the centres along (ux, uy).
+    d1, d2 = gap / 2 + r1, gap / 2 + r2
+    return [
+        ObstacleConfig(center=[cx - d1 * ux, cy - d1 * uy], radius=float(r1)),
+        ObstacleConfig(center=[cx + d2 * ux, cy + d2 * uy], radius=float(r2)),
+    ]
+
+
+def draw_world(rng, base, gates=False) -> WorkspaceConfig:
+    """An admissible world of 3-5 obstacles (the scenario's checks); with
+    `gates`, a gate (draw_gate) and 1-3 more."""
     while True:
-        n = int(rng.integers(3, 6))
-        obstacles = []
+        obstacles = draw_gate(rng) if gates else []
+        n = int(rng.integers(1, 4)) if gates else int(rng.integers(3, 6))
         for _ in range(n):
             r = math.sqrt(rng.uniform(0.0, 1.0)) * (WORKSPACE_RADIUS_M - 0.5)
             a = rng.uniform(-math.pi, math.pi)
@@ -93,7 +118,7 @@ def draw_cases(args):
     )
     cases = []
     for world in range(args.worlds):
-        ws = draw_world(rng, base)
+        ws = draw_world(rng, base, args.gates)
         sc = copy.deepcopy(base)
         sc.workspace = ws
         for _ in range(args.goals):
@@ -111,7 +136,7 @@ def draw_cases(args):
     return base, cases
 
 
-def scenario_of(base, ws, start, goal, law):
+def scenario_of(base, ws, start, goal, law, approach_deceleration=None):
     sc = copy.deepcopy(base)
     sc.name = "arrival"
     sc.workspace = ws
@@ -119,6 +144,8 @@ def scenario_of(base, ws, start, goal, law):
     sc.duration_s = 60.0
     sc.stop_at_rest_s = 2.0
     sc.controller = ControllerConfig(navigation=law)
+    if approach_deceleration is not None:
+        sc.controller.approach_deceleration_mps2 = approach_deceleration
     return sc.validate()
 
 
@@ -207,6 +234,8 @@ def main():
     parser.add_argument(
         "--law", choices=("thesis", "certified", "both"), default="both"
     )
+    parser.add_argument("--gates", action="store_true")
+    parser.add_argument("--approach-deceleration", type=float, default=None)
     parser.add_argument("--kinematic", action="store_true")
     parser.add_argument("--verbose", action="store_true")
     args = parser.parse_args()
@@ -215,7 +244,7 @@ def main():
     for law in laws:
         rows, begun = [], time.perf_counter()
         for i, (world, ws, start, goal) in enumerate(cases):
-            sc = scenario_of(base, ws, start, goal, law)
+            sc = scenario_of(base, ws, start, goal, law, args.approach_deceleration)
             row = kinematic(sc, law) if args.kinematic else closed_loop(sc)
             rows.append(row)
             if (i + 1) % 25 == 0:

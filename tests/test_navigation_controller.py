@@ -194,12 +194,15 @@ def test_bad_gains_and_start_are_clear_errors():
 
 
 # ----------------------------------------------------------- certified law
-def certified(config=None, workspace=WORKSPACE, goal=GOAL, **kwargs):
-    """The certified law, uncapped, with the thesis's allocation."""
+def certified(config=None, workspace=WORKSPACE, goal=GOAL, brake=False, **kwargs):
+    """The certified law, uncapped (and without the approach brake unless
+    `brake`), with the thesis's allocation."""
     config = config or ControllerConfig()
     config.navigation = "certified"
     config.max_speed_mps = 1e9
     config.max_wheel_speed_fraction = 1e9
+    if not brake:
+        config.approach_deceleration_mps2 = 0.0
     config.allocation = "thesis"
     return NavigationFunctionController(MODEL, workspace, goal, config, **kwargs)
 
@@ -242,6 +245,103 @@ def test_certified_lyapunov_derivative_in_roll_mode(rng, faulty):
         w = np.array(t[1:4])
         expected = -0.5 * config.arrival_rate_per_s * t[0] * w @ w - gains.K * e @ e
         assert L_dot == pytest.approx(expected, rel=1e-4, abs=1e-7)
+
+
+def approach_scale(ctrl, q, u_d):
+    """The approach brake's s for the demand u_d (body frame) at q, from the
+    world's geometry: the largest s <= 1 with s n_j . v_d <= sqrt(2 a d_j)
+    for every obstacle and the wall."""
+    a = ctrl._config.approach_deceleration_mps2
+    nf = ctrl.navigation_function(0)
+    ws, rr = nf.workspace, nf.robot_radius
+    v_d = (J_I(q[2]) @ u_d)[:2]
+    p = np.asarray(q[:2])
+    barriers = [(np.subtract(ob.center, p), ob.radius + rr) for ob in ws.obstacles]
+    scale = 1.0
+    for towards, radius in barriers:
+        dist = np.linalg.norm(towards)
+        rho = towards @ v_d / dist
+        if rho > 0:
+            scale = min(scale, math.sqrt(2 * a * (dist - radius)) / rho)
+    outwards = p - np.asarray(ws.center)
+    dist = np.linalg.norm(outwards)
+    rho = outwards @ v_d / dist
+    if rho > 0:
+        scale = min(scale, math.sqrt(2 * a * (ws.radius - rr - dist)) / rho)
+    return scale
+
+
+@pytest.mark.parametrize("faulty", [(), (0,)])
+def test_certified_lyapunov_derivative_with_the_approach_brake(rng, faulty):
+    # The brake scales u_d by s(q) in (0, 1] (u_d_dot consistently):
+    # L_dot = -s (rate/2) c |w|^2 - K |e_v|^2. u_d and its rate come from
+    # psi by finite differences and s from the world's geometry, not from
+    # the controller.
+    config = ControllerConfig(saddle_speed_mps=0.0)
+    ctrl = certified(config, brake=True)
+    gains = config.nominal if not faulty else config.one_fault
+    nf = ctrl.navigation_function(len(faulty))
+    rate = config.arrival_rate_per_s
+    braked = 0
+    for pose, v in random_states(rng, nf, n=40):
+        q_dot = J_I(pose[2]) @ v
+
+        def braked_u_d(h, pose=pose, q_dot=q_dot):
+            q = pose + h * q_dot
+            u = certified_velocity(nf, rate, q, np.zeros(3))[0]
+            return approach_scale(ctrl, q, u) * u
+
+        s = approach_scale(ctrl, pose, certified_velocity(nf, rate, pose, v)[0])
+        braked += s < 1.0
+        u_d = braked_u_d(0.0)
+        u_d_dot = (braked_u_d(1e-5) - braked_u_d(-1e-5)) / 2e-5
+        tau = ctrl.compute_torques(pose, v, faulty)
+        v_dot = MODEL.roll_mode_acceleration(v, tau)
+        e = v - u_d
+        L_dot = nf.gradient(pose) @ q_dot + e @ (v_dot - u_d_dot)
+        t = nf.descent_terms(pose)
+        w = np.array(t[1:4])
+        expected = -s * 0.5 * rate * t[0] * w @ w - gains.K * e @ e
+        assert L_dot == pytest.approx(expected, rel=1e-4, abs=1e-6)
+    assert braked >= 10  # the brake acts on many of these states
+
+
+# A gate of two obstacles and one below it (the arrival study's layout 6):
+# from this start the robot leaves the gate heading straight at the lower
+# obstacle, and with the certified k (24) the field turns away from it only
+# within 3 cm of it.
+GATE_WORLD = Workspace(
+    (0.0, 0.0),
+    2.5,
+    (
+        CircularObstacle((-0.65, 0.6), 0.3),
+        CircularObstacle((0.7, 0.6), 0.3),
+        CircularObstacle((0.0, -1.0), 0.35),
+    ),
+)
+GATE_START = (-0.656, 1.998, -0.471)
+GATE_GOAL = (0.259, -1.836, -0.450)
+
+
+def test_the_approach_brake_stops_a_head_on_approach_in_time():
+    # Scenario 1's robot (its torque limit, the default speed caps and the
+    # traction allocation) in the reduced roll-mode dynamics.
+    model = MecanumModel(YoubotParameters())
+    for brake, collides in ((0.0, True), (1.0, False)):
+        config = ControllerConfig(
+            navigation="certified", approach_deceleration_mps2=brake
+        )
+        ctrl = NavigationFunctionController(model, GATE_WORLD, GATE_GOAL, config)
+        nf = ctrl.navigation_function(0)
+        assert nf.k > 12
+        poses, _ = roll_mode_run(ctrl, GATE_START, 12.0)
+        clearance = min(nf.clearance(q) for q in poses)
+        if collides:
+            # At the speed limit the robot cannot brake within 3 cm.
+            assert clearance < -0.05
+        else:
+            assert clearance > 0.0
+            assert np.hypot(*(poses[-1, :2] - GATE_GOAL[:2])) < 0.02
 
 
 def roll_mode_run(ctrl, pose, duration_s, faulty=()):
@@ -348,3 +448,5 @@ def test_bad_navigation_is_a_clear_error():
         controller(config=ControllerConfig(arrival_rate_per_s=0.0))
     with pytest.raises(ValueError, match="controller.saddle_speed_mps"):
         controller(config=ControllerConfig(saddle_speed_mps=-1.0))
+    with pytest.raises(ValueError, match="controller.approach_deceleration_mps2"):
+        controller(config=ControllerConfig(approach_deceleration_mps2=-1.0))

@@ -79,7 +79,19 @@ has a negative eigenvalue with eigenvector v, u_d gains the world velocity
 -sign(w . v) v `saddle_speed_mps` (1 - |w| / saddle_field_m). Its product
 with w is <= 0, so the push adds c w . push <= 0 to L_dot: it never makes
 L rise (its own rate is left out of u_d_dot, a bounded error the velocity
-loop absorbs). The diagonal pairs' steering, the locked wheel's constraint
+loop absorbs).
+
+Away from the goal the demand is far above the speed limit (|w| ~ 2 |q -
+q_g|), and for a large k the field turns away from an obstacle only within
+a few centimetres of it (the repulsion (gamma_d / k) grad ln beta matters
+only where the obstacle's factor is below about |q - q_g| rho / k): a robot
+aimed at an obstacle would arrive there at the speed limit, too fast to stop
+within that layer. The approach brake (`approach_deceleration_mps2` a)
+scales u_d as a whole by the largest s in (0, 1] with s n_j . J_I u_d <=
+sqrt(2 a d_j) for each obstacle and the wall (n_j the unit direction towards
+it, d_j the clearance), with s's rate in u_d_dot. s > 0 in the free space,
+so it adds no equilibrium, and it multiplies the first term of L_dot as the
+speed caps do. The diagonal pairs' steering, the locked wheel's constraint
 map and the speed caps act on this u_d exactly as on the thesis's.
 
 The demand is a generalized force on task rows T, C tau = s T M_m a* +
@@ -218,6 +230,14 @@ class ControllerConfig:
     #: Certified law: the escape push's speed on the saddle [m/s] (fading
     #: linearly to 0 where |w| reaches saddle_field_m).
     saddle_speed_mps: float = 0.1
+    #: Certified law: the approach brake's deceleration [m/s^2]. u_d (all of
+    #: it, as one scale s in (0, 1]) is slowed so that its approach speed to
+    #: each obstacle and to the wall is at most sqrt(2 a d), d the clearance:
+    #: the robot can stop before contact, although the field of a large k
+    #: turns away from an obstacle only within a few centimetres of it
+    #: (module docstring). Below the healthy robot's least braking (1.83
+    #: m/s^2, docs/safety_filter.md); 0 turns the brake off.
+    approach_deceleration_mps2: float = 1.0
     #: Traction allocation: the stopping-distance safety filter
     #: (systems.control.safety_filter, docs/safety_filter.md) on or off (off
     #: by default until the studies have measured it).
@@ -251,6 +271,12 @@ class ControllerConfig:
             "controller.saddle_speed_mps",
             self.saddle_speed_mps,
             ">= 0 m/s",
+            lambda v: v >= 0,
+        )
+        check(
+            "controller.approach_deceleration_mps2",
+            self.approach_deceleration_mps2,
+            ">= 0 m/s^2",
             lambda v: v >= 0,
         )
         check(
@@ -494,6 +520,18 @@ class NavigationFunctionController(LeafSystem):
         self._safety_sample = (0.0, math.nan)
         self._gains = _gain_schedule(self._config)
         self._certified = self._config.navigation == "certified"
+        # The approach brake's barriers (certified law): (centre, inflated
+        # radius, +1 for an obstacle, -1 for the wall).
+        rr = model.params.robot_radius_m
+        self._brake_geometry = (
+            tuple(
+                (ob.center[0], ob.center[1], ob.radius + rr, 1.0)
+                for ob in workspace.obstacles
+            )
+            + ((workspace.center[0], workspace.center[1], workspace.radius - rr, -1.0),)
+            if self._certified and self._config.approach_deceleration_mps2 > 0.0
+            else ()
+        )
         self._nf = navigation_functions(
             workspace,
             goal,
@@ -686,7 +724,60 @@ class NavigationFunctionController(LeafSystem):
                     px, py = push
                     e0 += c * px + s * py
                     e1 += -s * px + c * py
+        if self._brake_geometry:
+            e0, e1, e2, f0, f1, f2 = self._approach_brake(
+                pose, c, s, ux, uy, w, e0, e1, e2, f0, f1, f2
+            )
         return -cc * b0, -cc * b1, -cc * w2, e0, e1, e2, f0, f1, f2
+
+    def _approach_brake(self, pose, c, s, ux, uy, w, e0, e1, e2, f0, f1, f2):
+        """The certified u_d = (e0, e1, e2) and its rate (f0, f1, f2) scaled by
+        the approach brake's s in (0, 1]: the largest s with an approach speed
+        s (n_j . v_d) <= sqrt(2 a d_j) to every obstacle and the wall (n_j the
+        unit world direction towards it, d_j the clearance, v_d the world
+        velocity of u_d), and s's rate along the motion in the rate (the
+        active barrier's: d(s u)/dt = s u_dot + s_dot u)."""
+        vx, vy = c * e0 - s * e1, s * e0 + c * e1
+        x, y = float(pose[0]), float(pose[1])
+        a2 = 2.0 * self._config.approach_deceleration_mps2
+        scale, active = 1.0, None
+        for cx, cy, radius, sign in self._brake_geometry:
+            nx, ny = sign * (cx - x), sign * (cy - y)
+            towards = nx * vx + ny * vy
+            if not towards > 0.0:
+                continue
+            dist = math.hypot(nx, ny)
+            rho = towards / dist
+            d = sign * (dist - radius)
+            if not d > 0.0:
+                continue  # outside the free space: the demand is NaN anyway
+            limit2 = a2 * d
+            if rho * rho * scale * scale <= limit2:
+                continue
+            scale = math.sqrt(limit2) / rho
+            active = (nx / dist, ny / dist, dist, d, rho, sign)
+        if active is None:
+            return e0, e1, e2, f0, f1, f2
+        nx, ny, dist, d, rho, sign = active
+        # s = sqrt(2 a d) / rho: s_dot = s (d_dot / (2 d) - rho_dot / rho),
+        # d_dot = -n . p_dot, n_dot = -sign (p_dot - n (n . p_dot)) / dist,
+        # rho_dot = n_dot . v_d + n . dv_d/dt, dv_d/dt = R f + w (-v_dy, v_dx).
+        px, py = c * ux - s * uy, s * ux + c * uy
+        n_p = nx * px + ny * py
+        ndx = -sign * (px - nx * n_p) / dist
+        ndy = -sign * (py - ny * n_p) / dist
+        adx = c * f0 - s * f1 - w * vy
+        ady = s * f0 + c * f1 + w * vx
+        rho_dot = ndx * vx + ndy * vy + nx * adx + ny * ady
+        scale_dot = scale * (-n_p / (2.0 * d) - rho_dot / rho)
+        return (
+            scale * e0,
+            scale * e1,
+            scale * e2,
+            scale * f0 + scale_dot * e0,
+            scale * f1 + scale_dot * e1,
+            scale * f2 + scale_dot * e2,
+        )
 
     def _saddle_push(self, w0, w1, a, b, d, m2):
         """The world-frame escape velocity off a saddle of psi, or None where
