@@ -187,7 +187,10 @@ def test_a_feasible_demand_is_tracked_exactly_without_a_solve():
 
 
 def aggressive_controller(**config):
+    # The thesis's law with a large gradient gain asks for more than the
+    # limits give.
     gains = GainSet(k=1.2, k_nf=20.0, K=400.0)
+    config.setdefault("navigation", "thesis")
     return NavigationFunctionController(
         MODEL,
         WORKSPACE,
@@ -205,11 +208,12 @@ FAULT_CASES = (
 )
 
 
+@pytest.mark.parametrize("navigation", ["thesis", "certified"])
 @pytest.mark.parametrize("faulty, effectiveness, locked", FAULT_CASES)
 def test_controller_commands_stay_within_friction_and_motor(
-    rng, faulty, effectiveness, locked
+    rng, faulty, effectiveness, locked, navigation
 ):
-    ctrl = aggressive_controller()
+    ctrl = aggressive_controller(navigation=navigation)
     nf = ctrl.navigation_function(0)
     bits = lock_bits([1.0 if i in locked else 0.0 for i in range(4)])
     e = np.ones(4) if effectiveness is None else effectiveness
@@ -236,9 +240,11 @@ def test_controller_commands_stay_within_friction_and_motor(
 
 
 def test_a_partial_wheel_is_commanded_1_over_e_of_its_share():
-    # Near the goal the demand is feasible both ways.
+    # Near the goal the thesis's law's demand is feasible both ways.
     pose, v = np.array([-0.4, -1.4, -0.4]), np.array([0.05, 0.02, 0.01])
-    ctrl = NavigationFunctionController(MODEL, WORKSPACE, GOAL, ControllerConfig())
+    ctrl = NavigationFunctionController(
+        MODEL, WORKSPACE, GOAL, ControllerConfig(navigation="thesis")
+    )
     healthy = ctrl.compute_torques(pose, v)
     weak = ctrl.compute_torques(pose, v, (), np.array([0.5, 1, 1, 1]))
     # The same generalized force: A_m (e * command) is unchanged.

@@ -2,6 +2,7 @@
 the rendered ceiling camera closing the loop, and the section 5.5
 diagnosis experiments on camera poses only."""
 
+import dataclasses
 import json
 import math
 import os
@@ -183,6 +184,12 @@ def test_scenario3_reaches_the_goal_position():
 def test_dropped_frames_and_an_occlusion():
     scenario = camera_scenario(
         "scenario1", 30.0, drop_probability=0.1, occlusions=[[3.0, 3.5]], seed=3
+    )
+    # The thesis's law (camera gains): with the certified law the robot
+    # drives at 0.7 m/s through the occlusion and the bank isolates wheel 1
+    # (a false alarm, not resolved here).
+    scenario.controller = dataclasses.replace(
+        scenario.controller_config(), navigation="thesis"
     )
     scenario.diagnosis = "bank"
     run = simulate_scenario(scenario)

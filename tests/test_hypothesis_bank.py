@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from diagrams.diagnosis import DiagnosisConfig, run_diagnosis
+from systems.control.navigation_controller import ControllerConfig
 from systems.diagnosis.hypothesis_bank import (
     BANK_HYPOTHESES,
     NUM_STATES,
@@ -258,6 +259,8 @@ def test_a_single_fault_does_not_grow_into_a_pair_at_its_onset():
     from diagrams.study.runner import run_sample
 
     study, base = load_study("robustness")
+    # The study as shipped ran the thesis's navigation law (the default then).
+    base.controller = ControllerConfig(navigation="thesis")
     study.faults.progress = None
     study.faults.time_s = Real(uniform=[2.0, 20.0])
     study.stop_at_rest_s = None
@@ -275,6 +278,9 @@ def _growth_of_a_diagonal_pair(duration_s=12.0):
     from diagrams.scenario import load_scenario
 
     scenario = load_scenario("scenario2")
+    # The thesis's law: the certified law's faster start shows both losses
+    # at once (the bank isolates the pair directly, nothing grows).
+    scenario.controller = ControllerConfig(navigation="thesis")
     scenario.diagnosis = "bank"
     scenario.duration_s = duration_s
     scenario.faults.wheels = [2, 3]

@@ -24,6 +24,7 @@ from systems.bridge.mecanum_lcm import (
     wheel_command_t,
     wheel_status_t,
 )
+from systems.control.navigation_controller import ControllerConfig
 
 
 @pytest.fixture(autouse=True)
@@ -110,9 +111,10 @@ def test_malformed_messages_are_counted_and_ignored(scenario2):
     "stop_s, bound_s",
     [
         (3.0, 0.3),
-        # After wheel 1 is lost the one-fault controller drives at 0.83 m/s:
-        # three wheels at the floor's grip (they slip at 1.45 N m) need
-        # about 0.45 s; the 0.3 s holds up to about 0.5 m/s.
+        # After wheel 1 is lost the thesis's one-fault controller drives at
+        # 0.83 m/s: three wheels at the floor's grip (they slip at 1.45 N m)
+        # need about 0.45 s; the 0.3 s holds up to about 0.5 m/s. (The
+        # certified law has arrived by 8 s.)
         (8.0, 0.55),
     ],
 )
@@ -120,6 +122,8 @@ def test_watchdog_brakes_to_rest_when_the_drive_stops(scenario2, stop_s, bound_s
     """The drive stops sending at `stop_s` (the base is moving): within 50 ms
     the driver brakes, at rest (< 0.01 m/s) within `bound_s` of the last
     command, in simulated time."""
+    if stop_s == 8.0:
+        scenario2.controller = ControllerConfig(navigation="thesis")
     run = run_lockstep(scenario2, duration_s=stop_s + 0.8, drive_stops_at_s=stop_s)
     logs = run.robot_logs
     before = logs["body_velocity"][np.searchsorted(logs.time, stop_s - 0.01)]

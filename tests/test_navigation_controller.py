@@ -27,9 +27,9 @@ MODEL = MecanumModel(YoubotParameters(torque_limit_Nm=1e6))
 
 
 def controller(config=None, **kwargs):
-    # No speed limits, the thesis's allocation: the identities below are
-    # those of the thesis's law.
-    config = config or ControllerConfig()
+    # No speed limits, the thesis's allocation and navigation law: the
+    # identities below are those of the thesis's law.
+    config = config or ControllerConfig(navigation="thesis")
     config.max_speed_mps = 1e9
     config.max_wheel_speed_fraction = 1e9
     config.allocation = "thesis"
@@ -89,7 +89,10 @@ def test_lyapunov_derivative_in_roll_mode(rng, faulty):
 )
 def test_adjacent_pairs_track_the_position_acceleration(rng, pair):
     gains = GainSet(2.0, 2.0, 10.0)
-    ctrl = controller(config=ControllerConfig(two_faults=gains), control_heading=False)
+    ctrl = controller(
+        config=ControllerConfig(two_faults=gains, navigation="thesis"),
+        control_heading=False,
+    )
     nf = ctrl.navigation_function(2)
     for pose, v in random_states(rng, nf, 10):
         tau = ctrl.compute_torques(pose, v, pair)
@@ -121,7 +124,10 @@ def test_saturation_scales_the_whole_command():
         WORKSPACE,
         GOAL,
         ControllerConfig(
-            max_speed_mps=1e9, max_wheel_speed_fraction=1e9, allocation="thesis"
+            max_speed_mps=1e9,
+            max_wheel_speed_fraction=1e9,
+            allocation="thesis",
+            navigation="thesis",
         ),
     )
     unsaturated = controller().compute_torques(
@@ -151,7 +157,10 @@ def _desired_velocity_of(ctrl, pose):
 
 def _capped(**caps):
     config = ControllerConfig(
-        max_speed_mps=1e9, max_wheel_speed_fraction=1e9, allocation="thesis"
+        max_speed_mps=1e9,
+        max_wheel_speed_fraction=1e9,
+        allocation="thesis",
+        navigation="thesis",
     )
     for name, value in caps.items():
         setattr(config, name, value)

@@ -25,6 +25,7 @@ from diagrams.study.config import (
     sample_scenario,
 )
 from diagrams.study.report import fault_after_arrival, summarize_study
+from systems.control.navigation_controller import ControllerConfig
 
 
 def _progress(scenario, xy):
@@ -125,6 +126,9 @@ def test_a_study_draws_the_progress_per_sample():
 
 def _rest_scenario(stop_at_rest_s, **changes):
     sc = load_scenario("scenario2")
+    # The thesis's law creeps into its goal: it never meets a 1e-9 m
+    # tolerance (the certified law's exponential arrival does).
+    sc.controller = ControllerConfig(navigation="thesis")
     sc.duration_s = 20.0
     sc.stop_at_rest_s = stop_at_rest_s
     sc.log_period_s = sc.controller_config().period_s

@@ -1,6 +1,8 @@
 """The thesis's scenarios and the fault matrix, closed loop."""
 
+import dataclasses
 import json
+import math
 import os
 
 import numpy as np
@@ -58,11 +60,46 @@ def check_acceptance(summary, torque_limit=5.0):
     assert summary["slip_time_fraction"] <= MAX_SLIP_TIME_FRACTION, summary
 
 
+def with_navigation(name, navigation):
+    scenario = load_scenario(name)
+    scenario.controller = dataclasses.replace(
+        scenario.controller_config(), navigation=navigation
+    )
+    return scenario.validate()
+
+
 @pytest.mark.parametrize("name", ["scenario1", "scenario2", "scenario3", "lab"])
 def test_shipped_scenarios_reach_their_goals(name):
+    # The default law (certified), against the thesis's law in the same
+    # scenario: no slower than it by more than 30 %, or by more than the
+    # certified law's exponential arrival takes from the speed limit to the
+    # goal tolerance, ln(v_max / (rate tol)) / rate (1.5 s: lab's short run,
+    # where the thesis's law brakes late and hard; docs/navigation.md,
+    # "Fault states"). Faster in scenarios 1-3: the thesis's law creeps
+    # over phi's plateau.
     summary = simulate(load_scenario(name))
     assert SUMMARY_KEYS <= set(summary)
     check_acceptance(summary)
+    assert summary["navigation"] == "certified"
+    assert summary["navigation_k"] == load_scenario(name).navigation_function(2).k
+    assert summary["final_position_error_m"] <= 0.02
+    if name != "scenario3":
+        assert summary["final_heading_error_rad"] <= 0.035
+    thesis = simulate(with_navigation(name, "thesis"))["time_to_goal_s"]
+    scenario = load_scenario(name)
+    config = scenario.controller_config()
+    rate = config.arrival_rate_per_s
+    tail = (
+        math.log(config.max_speed_mps / (rate * scenario.position_tolerance_m)) / rate
+    )
+    assert summary["time_to_goal_s"] <= max(1.3 * thesis, thesis + tail)
+
+
+@pytest.mark.parametrize("name", ["scenario1", "scenario2", "scenario3", "lab"])
+def test_shipped_scenarios_reach_their_goals_with_the_thesis_law(name):
+    summary = simulate(with_navigation(name, "thesis"))
+    check_acceptance(summary)
+    assert summary["navigation"] == "thesis"
     assert summary["final_position_error_m"] <= 0.02
     if name != "scenario3":
         assert summary["final_heading_error_rad"] <= 0.035
@@ -71,25 +108,12 @@ def test_shipped_scenarios_reach_their_goals(name):
         assert summary["time_to_goal_s"] == pytest.approx(23.8, rel=0.2)
 
 
-@pytest.mark.parametrize("name", ["scenario1", "scenario2", "scenario3", "lab"])
-def test_shipped_scenarios_reach_their_goals_with_the_certified_law(name):
-    scenario = load_scenario(name)
-    scenario.controller = ControllerConfig(navigation="certified")
-    scenario.stop_at_rest_s = 2.0
-    summary = simulate(scenario.validate())
-    check_acceptance(summary)
-    assert summary["navigation"] == "certified"
-    assert summary["navigation_k"] == scenario.navigation_function(2).k
-    assert summary["final_position_error_m"] <= 0.02
-    if name != "scenario3":
-        assert summary["final_heading_error_rad"] <= 0.035
-
-
 def test_the_thesis_allocation_slips_in_scenario1():
     # The thesis reports slip in scenario 1; its allocation (least squares,
-    # friction ignored) reproduces it, the traction-aware one does not.
+    # friction ignored) with its navigation law reproduces it, the
+    # traction-aware one does not.
     scenario = load_scenario("scenario1")
-    scenario.controller = ControllerConfig(allocation="thesis")
+    scenario.controller = ControllerConfig(allocation="thesis", navigation="thesis")
     summary = simulate(scenario.validate())
     assert summary["reached_goal"]
     assert summary["slip_events"] > 0

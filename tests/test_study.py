@@ -38,6 +38,7 @@ from diagrams.study.report import (
     summarize_study,
     wilson_interval,
 )
+from systems.control.navigation_controller import ControllerConfig
 
 #: Columns that hold wall-clock time: the only ones two runs may differ in.
 WALL_TIME = ("run_wall_time_s", "wall_time_s", "realtime_factor")
@@ -745,6 +746,9 @@ def test_study_rows_read_as_one_table_by_every_reader(tmp_path, monkeypatch):
 
     _mixed_outcomes(monkeypatch)
     study, base = load_study("quick")
+    # The thesis's law leaves one of these runs short of its goal: a False
+    # among the rows' reached_goal.
+    base.controller = ControllerConfig(navigation="thesis")
     out = tmp_path / "mixed"
     counts = runner.execute(
         study, base, out, workers=1, limit=6, progress=False, echo=_quiet, flush_rows=2

@@ -207,11 +207,12 @@ class ControllerConfig:
     #: Traction allocation: predicted contact forces stay within
     #: (1 - friction_margin) mu_s F_N.
     friction_margin: float = 0.1
-    #: Navigation law: "thesis" (u_d = -k_NF J^T grad phi with the gain
-    #: schedule's k) or "certified" (k chosen per world and goal so that phi
-    #: has no minimum but the goal, u_d along the log form's descent field,
-    #: saddles left; systems/control/navigation_controller.py).
-    navigation: str = "thesis"
+    #: Navigation law: "certified" (the default: k chosen per world and goal
+    #: so that phi has no minimum but the goal, u_d along the log form's
+    #: descent field, saddles left, approach brake; module docstring) or
+    #: "thesis" (u_d = -k_NF J^T grad phi with the gain schedule's k, which
+    #: stalls at phi's other minima; reproduces the thesis).
+    navigation: str = "certified"
     #: Certified law: u_d = -(arrival_rate / 2) J^T w, i.e. -arrival_rate
     #: (q - q_g) near the goal [1/s] (then capped by the speed limits).
     arrival_rate_per_s: float = 2.0
@@ -328,6 +329,7 @@ def thesis_gain_preset() -> ControllerConfig:
         one_fault=GainSet(1.2, 9.0, 190.0),
         two_faults=GainSet(1.3, 120.0, 5.0),
         allocation="thesis",
+        navigation="thesis",
     )
 
 
