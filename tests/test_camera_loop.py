@@ -187,7 +187,7 @@ def test_dropped_frames_and_an_occlusion():
     )
     # The thesis's law (camera gains): with the certified law the robot
     # drives at 0.7 m/s through the occlusion and the bank isolates wheel 1
-    # (a false alarm, not resolved here).
+    # for a moment (retracted by an excitation: the next test).
     scenario.controller = dataclasses.replace(
         scenario.controller_config(), navigation="thesis"
     )
@@ -202,6 +202,25 @@ def test_dropped_frames_and_an_occlusion():
     assert 0.8 <= summary["marker_detection_rate"] <= 0.93
     assert summary["diagnosis"]["isolated_wheels"] == []  # no false alarm
     assert not run["fault_state"].any()
+    check_goal(summary)
+
+
+def test_an_occlusion_read_as_a_fault_is_retracted_by_an_excitation():
+    # The same occlusion with the certified law: the robot drives through it
+    # at 0.7 m/s, the bank reads the re-acquired marker's jump as wheel 1
+    # failing, the loop asks its wheels, "no fault" answers by the decision
+    # margin, and the isolation is retracted; the robot arrives.
+    scenario = camera_scenario(
+        "scenario1", 30.0, drop_probability=0.1, occlusions=[[3.0, 3.5]], seed=3
+    )
+    scenario.diagnosis = "bank"
+    run = simulate_scenario(scenario)
+    summary = summarize_scenario(run.scenario, run.logs)
+    diagnosis = summary["diagnosis"]
+    assert diagnosis["isolated_wheels"] == []
+    assert diagnosis["outcome"] == "healthy"
+    assert any(e["leader_after"] == "none" for e in diagnosis["excitations"])
+    assert not run["fault_state"][-1].any()
     check_goal(summary)
 
 

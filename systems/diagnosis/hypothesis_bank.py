@@ -822,13 +822,21 @@ class HypothesisBank(LeafSystem):
         elif status.outcome == ISOLATED and motion < 0 and status.used_motions == 0:
             if not asked:
                 self._grow(status, t, best, lead, context, discrete_state)
-            elif ended and best and lead > c.decision_margin:
+            elif ended and lead > c.decision_margin:
                 # An excitation asked whether the isolated set is the right
                 # one: a faulty set that leads every other by the decision
-                # margin at its end replaces it (grown, shrunk or another).
+                # margin at its end replaces it (grown, shrunk or another);
+                # "no fault" leading so retracts the isolation (a false
+                # alarm, a camera's occlusion read as a fault).
                 discrete_state.get_mutable_vector(self._fault_state).SetFromVector(
                     fault_mask(best)
                 )
+                if not best:
+                    status.outcome, status.decision_time = PENDING, math.nan
+                    status.detected, status.locked_lead = 0.0, math.nan
+                    store(self._wheel_locked, np.zeros(NUM_WHEELS))
+                    store(self._unusable, np.zeros(NUM_WHEELS))
+                    store(self._believed_effectiveness, np.ones(NUM_WHEELS))
         if status.outcome != PENDING:
             # After the decision: the estimate of the decided conclusion.
             decided = self._decided(context, discrete_state)
