@@ -209,9 +209,6 @@ def add_excitation_planner(
     builder.Connect(
         planner.GetOutputPort("excitation_state"), bank.GetInputPort("excitation")
     )
-    builder.Connect(
-        planner.GetOutputPort("caution"), controller.GetInputPort("caution")
-    )
     return planner
 
 

@@ -183,10 +183,6 @@ class ControllerConfig:
     #: Speed limit on the desired velocity u_d [m/s] (the youBot's top
     #: speed is about 0.8 m/s): keeps the robot able to brake while slipping.
     max_speed_mps: float = 0.8
-    #: The speed limit while the diagnosis is unresolved (the ``caution``
-    #: input: a fault detected but its set in question) [m/s]: a robot that
-    #: may be relying on a lost wheel stays slow enough to stop.
-    caution_speed_mps: float = 0.3
     #: Cap on the wheel speeds that u_d asks for, as a share of the motors'
     #: no-load speed (the rest is headroom for the velocity error and for
     #: the torque, which falls to zero at the no-load speed).
@@ -261,7 +257,6 @@ class ControllerConfig:
             (
                 "period_s",
                 "max_speed_mps",
-                "caution_speed_mps",
                 "max_wheel_speed_fraction",
                 "heading_kp",
                 "heading_kd",
@@ -450,7 +445,6 @@ class NavigationFunctionController(LeafSystem):
         - wheel_effectiveness (optional)
         - wheel_locked (optional)
         - excitation (optional)
-        - caution (optional)
         output_ports:
         - torque_command
         - safety
@@ -469,8 +463,6 @@ class NavigationFunctionController(LeafSystem):
       diagnostic excitation asked by an excitation planner; while one runs,
       the torques are its law's (`excitation_law`) instead of the
       navigation's. Unconnected (or without a law): never.
-    - ``caution`` (1, optional): above 0.5 while the diagnosis is unresolved
-      (an excitation planner's): the speed limit is `caution_speed_mps`.
     - ``torque_command`` (4, N m): zero-order hold of the command computed
       every `period_s`; zero on the wheels believed faulty. With the thesis
       allocation it is scaled down as a whole to the torque limit; with the
@@ -568,10 +560,6 @@ class NavigationFunctionController(LeafSystem):
         self._effectiveness = self.DeclareVectorInputPort("wheel_effectiveness", 4)
         self._locked = self.DeclareVectorInputPort("wheel_locked", 4)
         self._excitation = self.DeclareVectorInputPort("excitation", PLAN_SIZE)
-        self._caution = self.DeclareVectorInputPort("caution", 1)
-        #: The speed limit of the sample being computed (`caution_speed_mps`
-        #: while ``caution`` is raised).
-        self._speed_limit = self._config.max_speed_mps
         self._torques = self.DeclareDiscreteState(4)
         self.DeclarePeriodicDiscreteUpdateEvent(
             self._config.period_s, 0.0, self._update
@@ -620,12 +608,6 @@ class NavigationFunctionController(LeafSystem):
                     (0.0, math.nan)
                 )
                 return
-        cautious = (
-            self._caution.HasValue(context) and self._caution.Eval(context)[0] > 0.5
-        )
-        self._speed_limit = (
-            self._config.caution_speed_mps if cautious else self._config.max_speed_mps
-        )
         faults = self._faults.Eval(context)
         effectiveness = (
             self._effectiveness.Eval(context)
@@ -657,16 +639,12 @@ class NavigationFunctionController(LeafSystem):
 
     # ------------------------------------------------------------- the law
     def compute_torques(
-        self, pose, velocity, faulty=(), effectiveness=None, locked=(), caution=False
+        self, pose, velocity, faulty=(), effectiveness=None, locked=()
     ) -> np.ndarray:
         """Torque command (4) for a measured pose, body velocity, the
         0-based indices of the wheels believed faulty, the believed
-        effectiveness per wheel (4, or None: 1), the 0-based indices of
-        the wheels believed locked, and whether the diagnosis is unresolved
-        (`caution_speed_mps`)."""
-        self._speed_limit = (
-            self._config.caution_speed_mps if caution else self._config.max_speed_mps
-        )
+        effectiveness per wheel (4, or None: 1) and the 0-based indices of
+        the wheels believed locked."""
         return self._law(
             self._setup(faulty, effectiveness, locked),
             pose,
@@ -929,7 +907,7 @@ class NavigationFunctionController(LeafSystem):
         """True when :meth:`_limit_speed` leaves the body velocity (ux, uy,
         w) as it is: within the speed limit, and the wheels surely within
         their cap (:meth:`_surely_under_wheel_speed_cap`)."""
-        if math.hypot(ux, uy) > self._speed_limit:
+        if math.hypot(ux, uy) > self._config.max_speed_mps:
             return False
         return self._surely_under_wheel_speed_cap(ux, uy, w, spin)
 
@@ -948,8 +926,8 @@ class NavigationFunctionController(LeafSystem):
         measured one when the heading is left free), which takes its share of
         the wheel-speed cap; its rate is not in c_dot."""
         speed = math.hypot(u_d[0], u_d[1])
-        if speed > self._speed_limit:
-            c = self._speed_limit / speed
+        if speed > self._config.max_speed_mps:
+            c = self._config.max_speed_mps / speed
             c_dot = -c * float(u_d[:2] @ u_d_dot[:2]) / speed**2
             u_d_dot = c * u_d_dot + c_dot * u_d
             u_d = c * u_d

@@ -114,7 +114,6 @@ class ExcitationPlanner(LeafSystem):
         output_ports:
         - excitation
         - excitation_state
-        - caution
 
     The inputs are the `HypothesisBank`'s outputs of those names. Outputs:
 
@@ -123,10 +122,6 @@ class ExcitationPlanner(LeafSystem):
       between excitations (the last plan's fields kept).
     - ``excitation_state`` (2): whether an excitation runs, and whether no
       further one will be asked for (the bank's ``excitation`` input).
-    - ``caution`` (1): 1 while an excitation runs or the diagnosis is in
-      question (a detection not isolated, another set leading the isolated
-      one), for the controller's ``caution`` input: a robot that may be
-      relying on a lost wheel keeps slow enough to stop.
     """
 
     def __init__(
@@ -184,10 +179,8 @@ class ExcitationPlanner(LeafSystem):
         self._clock = self.DeclareDiscreteState(
             np.array([math.nan, -math.inf, 0.0, math.nan])
         )
-        self._caution = self.DeclareDiscreteState(1)
         self.DeclarePeriodicDiscreteUpdateEvent(self._period, 0.0, self._update)
         self.DeclareStateOutputPort("excitation", self._plan)
-        self.DeclareStateOutputPort("caution", self._caution)
         self.DeclareVectorOutputPort(
             "excitation_state",
             2,
@@ -217,23 +210,14 @@ class ExcitationPlanner(LeafSystem):
             plan.active, last_end = 0.0, t
         if math.isnan(detected_at) and self._detected.Eval(context)[0] > 0.5:
             detected_at = t
-        if plan.active:
+        if plan.active or plan.count >= c.max_requests:
+            # No question can be asked now.
             discrete_state.get_mutable_vector(self._plan).SetFromVector(plan[:])
             discrete_state.get_mutable_vector(self._clock).SetFromVector(
                 [since, last_end, checked, detected_at]
             )
-            discrete_state.get_mutable_vector(self._caution).SetFromVector([1.0])
             return
         evidence = self._evidence(context)
-        discrete_state.get_mutable_vector(self._caution).SetFromVector(
-            [float(evidence.question in (UNISOLATED, REVISION, AMBIGUOUS))]
-        )
-        if plan.count >= c.max_requests:
-            # No question can be asked any more.
-            discrete_state.get_mutable_vector(self._clock).SetFromVector(
-                [since, last_end, checked, detected_at]
-            )
-            return
         # Since when the evidence has been unresolved (a detection not
         # isolated, an isolated set not leading by the decision margin).
         if evidence.question not in (UNISOLATED, AMBIGUOUS, KIND):
