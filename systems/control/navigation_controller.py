@@ -183,6 +183,12 @@ class ControllerConfig:
     #: Speed limit on the desired velocity u_d [m/s] (the youBot's top
     #: speed is about 0.8 m/s): keeps the robot able to brake while slipping.
     max_speed_mps: float = 0.8
+    #: The speed limit with two degrees of freedom left (two faulty wheels,
+    #: or a locked one) [m/s]: two wheels brake along few directions (a
+    #: diagonal pair along one, the others after a turn), so a robot at the
+    #: full speed overshoots its goal into the wall (robustness samples 44,
+    #: 64, 81 collide at 0.8 m/s and arrive at 0.4).
+    two_fault_max_speed_mps: float = 0.4
     #: Cap on the wheel speeds that u_d asks for, as a share of the motors'
     #: no-load speed (the rest is headroom for the velocity error and for
     #: the torque, which falls to zero at the no-load speed).
@@ -257,6 +263,7 @@ class ControllerConfig:
             (
                 "period_s",
                 "max_speed_mps",
+                "two_fault_max_speed_mps",
                 "max_wheel_speed_fraction",
                 "heading_kp",
                 "heading_kd",
@@ -378,6 +385,9 @@ class _FaultSetup:
     gains: GainSet
     nf: NavigationFunction
     half_rate: float
+    #: The speed limit [m/s] (`two_fault_max_speed_mps` with two degrees of
+    #: freedom left).
+    max_speed: float
     #: The wheels believed healthy (0-based).
     healthy: list
     #: The locked-wheel velocity map (3 x 2) or None.
@@ -699,7 +709,7 @@ class NavigationFunctionController(LeafSystem):
         if (
             on_lock is None
             and not setup.steer
-            and self._within_speed_caps(e0, e1, e2, spin)
+            and self._within_speed_caps(e0, e1, e2, spin, setup.max_speed)
         ):
             # u_d_dot + descent - K (V - u_d), elementwise as numpy would.
             K = gains.K
@@ -713,7 +723,7 @@ class NavigationFunctionController(LeafSystem):
                 # The body velocity with this centre-of-mass velocity that
                 # keeps the locked wheel still (a constant linear map).
                 u_d, u_d_dot = on_lock @ u_d[:2], on_lock @ u_d_dot[:2]
-            u_d, u_d_dot = self._limit_speed(u_d, u_d_dot, spin)
+            u_d, u_d_dot = self._limit_speed(u_d, u_d_dot, spin, setup.max_speed)
             if on_lock is not None:
                 accel = on_lock @ (u_d_dot + descent - gains.K * (velocity - u_d))[:2]
             elif setup.steer:
@@ -891,6 +901,9 @@ class NavigationFunctionController(LeafSystem):
                 if schedule == 2
                 else self._config.arrival_rate_per_s
             ),
+            max_speed=self._config.two_fault_max_speed_mps
+            if schedule == 2
+            else self._config.max_speed_mps,
             healthy=healthy,
             on_lock=on_lock,
             steer=steer,
@@ -903,11 +916,11 @@ class NavigationFunctionController(LeafSystem):
             upper=upper,
         )
 
-    def _within_speed_caps(self, ux, uy, w, spin) -> bool:
+    def _within_speed_caps(self, ux, uy, w, spin, max_speed) -> bool:
         """True when :meth:`_limit_speed` leaves the body velocity (ux, uy,
-        w) as it is: within the speed limit, and the wheels surely within
-        their cap (:meth:`_surely_under_wheel_speed_cap`)."""
-        if math.hypot(ux, uy) > self._config.max_speed_mps:
+        w) as it is: within the speed limit `max_speed`, and the wheels
+        surely within their cap (:meth:`_surely_under_wheel_speed_cap`)."""
+        if math.hypot(ux, uy) > max_speed:
             return False
         return self._surely_under_wheel_speed_cap(ux, uy, w, spin)
 
@@ -918,16 +931,16 @@ class NavigationFunctionController(LeafSystem):
         bound = abs(ux) + abs(uy) + self._lever * (abs(w) + abs(spin))
         return bound / self._model.params.wheel_radius_m <= self._wheel_speed_cap
 
-    def _limit_speed(self, u_d, u_d_dot, spin: float = 0.0):
-        """u_d scaled down to the speed limit and then to the wheel-speed
-        cap, u_d_dot consistently (d(c u)/dt = c u_dot + c_dot u).
+    def _limit_speed(self, u_d, u_d_dot, spin: float, max_speed: float):
+        """u_d scaled down to the speed limit `max_speed` and then to the
+        wheel-speed cap, u_d_dot consistently (d(c u)/dt = c u_dot + c_dot u).
 
         `spin` [rad/s]: a yaw rate the wheels turn with besides u_d (the
         measured one when the heading is left free), which takes its share of
         the wheel-speed cap; its rate is not in c_dot."""
         speed = math.hypot(u_d[0], u_d[1])
-        if speed > self._config.max_speed_mps:
-            c = self._config.max_speed_mps / speed
+        if speed > max_speed:
+            c = max_speed / speed
             c_dot = -c * float(u_d[:2] @ u_d_dot[:2]) / speed**2
             u_d_dot = c * u_d_dot + c_dot * u_d
             u_d = c * u_d
