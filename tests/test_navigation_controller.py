@@ -30,7 +30,7 @@ def controller(config=None, **kwargs):
     # No speed limits, the thesis's allocation and navigation law: the
     # identities below are those of the thesis's law.
     config = config or ControllerConfig(navigation="thesis")
-    config.max_speed_mps = 1e9
+    config.max_speed_mps = config.two_fault_max_speed_mps = 1e9
     config.max_wheel_speed_fraction = 1e9
     config.allocation = "thesis"
     return NavigationFunctionController(MODEL, WORKSPACE, GOAL, config, **kwargs)

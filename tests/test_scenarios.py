@@ -108,6 +108,19 @@ def test_shipped_scenarios_reach_their_goals_with_the_thesis_law(name):
         assert summary["time_to_goal_s"] == pytest.approx(23.8, rel=0.2)
 
 
+def test_two_faulty_wheels_keep_to_their_speed_limit():
+    # Scenario 3 (wheels 2 and 3 lost from the start): the demand keeps to
+    # two_fault_max_speed_mps, well under the full limit; the body speed
+    # follows it within the velocity loop's error.
+    scenario = load_scenario("scenario3")
+    config = scenario.controller_config()
+    assert config.two_fault_max_speed_mps < config.max_speed_mps
+    logs = simulate_scenario(scenario).logs
+    speed = np.hypot(logs["body_velocity"][:, 0], logs["body_velocity"][:, 1])
+    assert speed.max() <= config.two_fault_max_speed_mps + 0.05
+    assert speed.max() >= 0.8 * config.two_fault_max_speed_mps  # it does drive
+
+
 def test_the_thesis_allocation_slips_in_scenario1():
     # The thesis reports slip in scenario 1; its allocation (least squares,
     # friction ignored) with its navigation law reproduces it, the
