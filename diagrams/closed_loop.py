@@ -29,6 +29,7 @@ from diagrams.builders import (
     add_navigation_controller,
     add_plant,
     add_pose_measurement,
+    PoseMeasurement,
     collect_logs,
     export_outputs,
     exported_outputs,
@@ -42,7 +43,9 @@ from systems.diagnosis.hypothesis_bank import HypothesisBank
 from systems.diagnosis.oracle import FaultOracle
 from systems.model.mecanum_model import MecanumModel
 from systems.plant.slip_plant import MecanumSlipPlant, add_state_selector
+from systems.sensors.pose_sensor import PoseLinkDelay
 from vision.camera_loop import MarkerCameraHandles
+from vision.velocity_filter import PoseVelocityEstimator
 
 
 @dataclasses.dataclass
@@ -75,12 +78,26 @@ class ClosedLoop:
         self.plant.SetPose(self.plant.GetMyMutableContextFromRoot(root_context), pose)
 
 
-def make_closed_loop(scenario: ScenarioConfig, hardware: bool = False, lcm=None):
+def make_closed_loop(
+    scenario: ScenarioConfig,
+    hardware: bool = False,
+    lcm=None,
+    pose_link_latency_s: float | None = None,
+):
     """The scenario's closed loop (see the module doc). With `hardware` the
     drive's side of it on `lcm` (a DrakeLcm): the same controller, bank and
     exported port names, the plant and pose source replaced by LCM
     subscribers and the torque command published
-    (`diagrams.hardware.make_drive_loop`, a DriveLoop)."""
+    (`diagrams.hardware.make_drive_loop`, a DriveLoop).
+
+    `pose_link_latency_s` (in (0, 1/30) s; no camera): the drive's feedback
+    in one process, the one-process simulation to compare the drive with.
+    The controller reads, instead of the true pose, the robot's noisy 30 Hz
+    pose (`diagrams.hardware.pose_noise`, the same samples) released that
+    long after each sample and stamped with its release time
+    (`PoseLinkDelay`, as the drive's `PoseReceiver` stamps a receipt),
+    through the drive's velocity filter; the bank reads the released
+    samples."""
     if hardware:
         from diagrams.hardware import make_drive_loop
 
@@ -104,7 +121,13 @@ def make_closed_loop(scenario: ScenarioConfig, hardware: bool = False, lcm=None)
         controller.GetOutputPort("torque_command"), actuation.torque_command
     )
     camera = None
-    if scenario.camera.enabled:
+    link = None
+    if pose_link_latency_s is not None:
+        if scenario.camera.enabled:
+            raise ValueError("pose_link_latency_s: only without the camera")
+        link = _add_pose_link(builder, scenario, plant, pose_link_latency_s)
+        feedback = link.feedback
+    elif scenario.camera.enabled:
         camera = add_camera(
             builder,
             plant.GetOutputPort("pose"),
@@ -129,7 +152,9 @@ def make_closed_loop(scenario: ScenarioConfig, hardware: bool = False, lcm=None)
         source = add_hypothesis_bank(
             builder,
             model,
-            add_pose_measurement(
+            link.measurement
+            if link is not None
+            else add_pose_measurement(
                 builder, add_state_selector(builder, plant, "pose"), camera=camera
             ),
             controller.GetOutputPort("torque_command"),
@@ -183,6 +208,41 @@ def make_closed_loop(scenario: ScenarioConfig, hardware: bool = False, lcm=None)
 
 
 @dataclasses.dataclass
+class _PoseLink:
+    feedback: dict  # the controller's pose and body_velocity
+    measurement: PoseMeasurement  # the bank's
+
+
+def _add_pose_link(builder, scenario, plant, latency_s: float) -> _PoseLink:
+    """Noisy pose -> PoseLinkDelay -> the drive's velocity filter (see
+    `make_closed_loop`'s pose_link_latency_s)."""
+    from diagrams.hardware import drive_velocity_filter_config, pose_noise
+
+    noise = pose_noise(scenario)
+    sensor = add_pose_measurement(
+        builder, add_state_selector(builder, plant, "pose"), noise
+    )
+    delay = builder.AddNamedSystem(
+        "pose_link", PoseLinkDelay(sensor.period_s, latency_s, scenario.start)
+    )
+    builder.Connect(sensor.pose, delay.GetInputPort("measured_pose"))
+    vfilter = builder.AddNamedSystem(
+        "velocity_filter", PoseVelocityEstimator(drive_velocity_filter_config(noise))
+    )
+    for name in ("pose", "valid", "timestamp"):
+        builder.Connect(delay.GetOutputPort(name), vfilter.GetInputPort(name))
+    return _PoseLink(
+        {name: vfilter.GetOutputPort(name) for name in ("pose", "body_velocity")},
+        PoseMeasurement(
+            delay.GetOutputPort("pose"),
+            delay.GetOutputPort("valid"),
+            sensor.period_s,
+            sensor.sigmas,
+        ),
+    )
+
+
+@dataclasses.dataclass
 class ScenarioRun(LoggedRun):
     """A simulated scenario: its logs (every output of the closed loop, and
     the run's records) and the closed loop that made them."""
@@ -201,7 +261,11 @@ class ScenarioRun(LoggedRun):
 
 
 def simulate_scenario(
-    scenario: ScenarioConfig, progress: bool = False, stop=None, meshcat=None
+    scenario: ScenarioConfig,
+    progress: bool = False,
+    stop=None,
+    meshcat=None,
+    pose_link_latency_s: float | None = None,
 ) -> ScenarioRun:
     """Simulates the scenario's closed loop for its duration, logging every
     output every `scenario.log_period_s`.
@@ -209,8 +273,9 @@ def simulate_scenario(
     `stop` (a callable read after every step, see `advance_with_progress`)
     may end the run early: the logs then end with a sample at the time
     reached and the record ``interrupted`` is True. `meshcat` (a Meshcat)
-    shows the run live (`diagrams.viz.live.LiveMeshcatView`)."""
-    loop = make_closed_loop(scenario)
+    shows the run live (`diagrams.viz.live.LiveMeshcatView`).
+    `pose_link_latency_s`: see `make_closed_loop`."""
+    loop = make_closed_loop(scenario, pose_link_latency_s=pose_link_latency_s)
     builder = DiagramBuilder()
     builder.AddSystem(loop.diagram)
     outputs = exported_outputs(loop.diagram)

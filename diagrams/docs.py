@@ -343,6 +343,22 @@ def outputs_markdown() -> str:
             | {name: f"figure: {what}" for name, what in PLANT_FIGURES.items()}
         ),
         "",
+        "`robot SCENARIO --lcm-url URL --out DIR` and `drive SCENARIO "
+        "--lcm-url URL --out DIR` (README, Running on a robot) write what "
+        "`simulate` writes (the robot from its plant, the drive from its "
+        "measured signals) and:",
+        "",
+        "| file | contents |",
+        "| --- | --- |",
+        *_file_rows(report.HARDWARE_FILES),
+        "",
+        "| key | written by | meaning |",
+        "| --- | --- | --- |",
+        *[
+            f"| `{key}` | {who} | {_cell(what)} |"
+            for key, (who, what) in report.HARDWARE_SUMMARY_KEYS.items()
+        ],
+        "",
         "`diagnose --out DIR`:",
         "",
         "| file | contents |",

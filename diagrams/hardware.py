@@ -139,6 +139,16 @@ def pose_noise(scenario: ScenarioConfig) -> PoseNoiseConfig:
     return PoseNoiseConfig()
 
 
+def drive_velocity_filter_config(noise: PoseNoiseConfig) -> VelocityFilterConfig:
+    """The drive's velocity filter on poses with `noise` (and the one-process
+    simulation's that models the drive's feedback)."""
+    return VelocityFilterConfig(
+        period_s=1.0 / noise.rate_hz,
+        position_noise_m=max(noise.position_sigma_m, 1e-4),
+        heading_noise_rad=max(noise.heading_sigma_rad, 1e-4),
+    )
+
+
 def make_drive_loop(
     scenario: ScenarioConfig, lcm, wall_clock: bool = False
 ) -> DriveLoop:
@@ -166,13 +176,7 @@ def make_drive_loop(
     period = 1.0 / noise.rate_hz
     vfilter = builder.AddNamedSystem(
         "velocity_filter",
-        PoseVelocityEstimator(
-            VelocityFilterConfig(
-                period_s=period,
-                position_noise_m=max(noise.position_sigma_m, 1e-4),
-                heading_noise_rad=max(noise.heading_sigma_rad, 1e-4),
-            )
-        ),
+        PoseVelocityEstimator(drive_velocity_filter_config(noise)),
     )
     for name in ("pose", "valid", "timestamp"):
         builder.Connect(pose_rx.GetOutputPort(name), vfilter.GetInputPort(name))
@@ -480,6 +484,28 @@ def run_lockstep(
     return LockstepRun(robot_logs, drive_logs, robot, drive, stops.stops)
 
 
+class Pacing:
+    """How far a paced run's simulated time fell behind the wall clock
+    (times the real-time rate), checked after every step: ``max_lag_s``
+    [s of simulated time]. Drake's Simulator only sleeps when ahead: a
+    process slower than its pace falls behind and never catches up."""
+
+    def __init__(self, realtime_rate: float):
+        self.rate = realtime_rate
+        self.start = None
+        self.max_lag_s = 0.0
+
+    def __call__(self, root_context):
+        now = time.perf_counter()
+        if self.start is None:
+            self.start = now - root_context.get_time() / max(self.rate, 1e-12)
+        lag = (now - self.start) * self.rate - root_context.get_time()
+        self.max_lag_s = max(self.max_lag_s, lag)
+
+    def summary(self) -> dict:
+        return {"realtime_rate": self.rate, "max_lag_s": float(self.max_lag_s)}
+
+
 def _stop_monitor(stop, system, extra=None):
     def monitor(root_context):
         if extra is not None:
@@ -508,11 +534,16 @@ def run_robot(
     duration_s: float,
     stop=None,
     realtime_rate: float = 1.0,
+    wait_for_command: bool = True,
+    announce=None,
 ) -> ProcessRun:
     """The robot process: `make_robot` on DrakeLcm(`lcm_url`), paced to
     real time, until `duration_s` (simulated) or `stop()` (Ctrl-C,
     SIGTERM): then it brakes the base to rest (the driver's safe state, at
-    most 2 s more) before it ends."""
+    most 2 s more) before it ends. With `wait_for_command` its simulated
+    time (and so the scenario's fault times) starts when the first message
+    on the command channel arrives: the scenario's clock is the drive's,
+    whenever each process was started."""
     lcm = DrakeLcm(lcm_url)
     robot = make_robot(scenario, lcm, wall_clock=True)
     builder = DiagramBuilder()
@@ -524,11 +555,19 @@ def run_robot(
     sim.set_target_realtime_rate(realtime_rate)
     robot.set_start(sim.get_mutable_context(), scenario.start)
     stops = WatchdogStops(robot, sim.get_system())
-    sim.set_monitor(_stop_monitor(stop, sim.get_system(), stops))
+    pacing = Pacing(realtime_rate)
+
+    def watch(root_context):
+        stops(root_context)
+        pacing(root_context)
+
+    sim.set_monitor(_stop_monitor(stop, sim.get_system(), watch))
+    if wait_for_command and not _wait_for_command(lcm, stop, announce, lcm_url):
+        wait_for_command = None  # stopped while waiting
     start = time.perf_counter()
     sim.Initialize()
-    ended = "duration"
-    while sim.get_context().get_time() < duration_s - 1e-9:
+    ended = "duration" if wait_for_command is not None else "stopped"
+    while ended == "duration" and sim.get_context().get_time() < duration_s - 1e-9:
         status = sim.AdvanceTo(duration_s)
         if status.reason() == status.ReturnReason.kReachedTerminationCondition:
             ended = "stopped"
@@ -556,8 +595,26 @@ def run_robot(
             robot.plant.GetMyContextFromRoot(sim.get_context())
         ),
     )
-    extra = {"link": robot.link_stats(), "watchdog_stops": stops.stops}
+    extra = {
+        "link": robot.link_stats(),
+        "watchdog_stops": stops.stops,
+        "pacing": pacing.summary(),
+    }
     return ProcessRun(logs, ended, extra)
+
+
+def _wait_for_command(lcm, stop, announce, url) -> bool:
+    """Blocks until a message arrives on the command channel (True) or
+    `stop()` (False)."""
+    heard = []
+    lcm.Subscribe(COMMAND_CHANNEL, lambda data: heard.append(1))
+    if announce is not None:
+        announce(f"robot: waiting for a command on {url}")
+    while not heard:
+        if stop is not None and stop():
+            return False
+        lcm.HandleSubscriptions(50)
+    return True
 
 
 def run_drive(
@@ -591,7 +648,10 @@ def run_drive(
         velocity = drive.diagram.GetOutputPort("body_velocity").Eval(ctx)
         return clock.update(root_context.get_time(), pose, velocity) == "at_rest"
 
+    pacing = Pacing(realtime_rate)
+
     def monitor(root_context):
+        pacing(root_context)
         if stop is not None and stop():
             ended["why"] = "stopped"
             return EventStatus.ReachedTermination(sim.get_system(), "stop requested")
@@ -623,4 +683,6 @@ def run_drive(
         wall_time_s=wall,
         mode_switches=0,
     )
-    return ProcessRun(logs, ended["why"], {"link": drive.link_stats()})
+    return ProcessRun(
+        logs, ended["why"], {"link": drive.link_stats(), "pacing": pacing.summary()}
+    )

@@ -1,7 +1,8 @@
 """`mecanum-ftc robot` and `mecanum-ftc drive` (`diagrams.hardware`).
 
 - ``robot SCENARIO --lcm-url URL --out DIR [--duration S]``: the simulated
-  base as hardware, real time; ends at --duration, Ctrl-C or SIGTERM (then
+  base as hardware, real time from the first command it receives (the
+  scenario's clock, its fault times, starts then); ends at --duration, Ctrl-C or SIGTERM (then
   it brakes the base to rest first). Writes what `simulate` writes (from
   the plant's logs) plus, in summary.json, ``watchdog_stops`` and ``link``.
 - ``drive SCENARIO --lcm-url URL --out DIR [--duration S]``: the controller
@@ -101,7 +102,14 @@ def run_robot_command(args) -> int:
     scenario = _scenario(args)
     with _stop_on_signals(args.quiet) as stop:
         run = run_robot(
-            scenario, args.lcm_url, scenario.duration_s, stop, args.realtime_rate
+            scenario,
+            args.lcm_url,
+            scenario.duration_s,
+            stop,
+            args.realtime_rate,
+            announce=None
+            if args.quiet
+            else lambda line: print(line, file=sys.stderr, flush=True),
         )
     summary = _write(args, scenario, run)
     print(json.dumps({"out": args.out, **summary}, indent=2, default=str))

@@ -106,33 +106,43 @@ def test_malformed_messages_are_counted_and_ignored(scenario2):
     assert not run.watchdog_stops
 
 
-@pytest.mark.parametrize(
-    "stop_s, bound_s",
-    [
-        (3.0, 0.3),
-        # After wheel 1 is lost the one-fault controller drives at 0.83 m/s:
-        # three wheels at the floor's grip (they slip at 1.45 N m) need
-        # about 0.45 s; the 0.3 s holds up to about 0.5 m/s.
-        (8.0, 0.55),
-    ],
-)
-def test_watchdog_brakes_to_rest_when_the_drive_stops(scenario2, stop_s, bound_s):
+@pytest.mark.parametrize("stop_s", [3.0, 8.0])
+def test_watchdog_brakes_to_rest_when_the_drive_stops(scenario2, stop_s):
     """The drive stops sending at `stop_s` (the base is moving): within 50 ms
-    the driver brakes, at rest (< 0.01 m/s) within `bound_s` of the last
-    command, in simulated time."""
+    the driver brakes, at rest (< 0.01 m/s) close to the floor's limit: no
+    sooner than the shortest stop the healthy wheels' grip allows
+    (`systems.model.braking.min_stopping_time_s`) after the 50 ms, and
+    within 15 % of it. At 3 s (four wheels, 0.16 m/s) that is within the
+    issue's 0.3 s; at 8 s, after wheel 1 is lost, the one-fault controller
+    drives at 0.82 m/s, nearly sideways: three wheels need at least 0.42 s
+    there, so 0.3 s is physically impossible (README, "Watchdogs")."""
+    from systems.model.braking import min_stopping_time_s
+    from systems.model.mecanum_model import MecanumModel
+
     run = run_lockstep(scenario2, duration_s=stop_s + 0.8, drive_stops_at_s=stop_s)
     logs = run.robot_logs
-    before = logs["body_velocity"][np.searchsorted(logs.time, stop_s - 0.01)]
-    assert math.hypot(before[0], before[1]) > 0.1
     (stop,) = run.watchdog_stops
     assert stop_s - 0.01 <= stop["last_command_s"] <= stop_s
     assert stop["safe_s"] - stop["last_command_s"] <= 0.05 + 0.003
     assert stop["at_rest_s"] is not None
-    assert stop["at_rest_s"] - stop["last_command_s"] <= bound_s
+    at_brake = logs["body_velocity"][np.searchsorted(logs.time, stop["safe_s"])]
+    assert math.hypot(at_brake[0], at_brake[1]) > 0.05
+    braking = [i for i in range(4) if not (stop_s > 5.0 and i == 0)]
+    physics = min_stopping_time_s(
+        MecanumModel(scenario2.simulated_robot), at_brake, braking
+    )
+    took = stop["at_rest_s"] - stop["safe_s"]
+    print(
+        f"watchdog stop {stop}: braked from "
+        f"{math.hypot(at_brake[0], at_brake[1]):.2f} m/s in {took:.3f} s, "
+        f"the floor's limit {physics:.3f} s"
+    )
+    assert physics - 0.01 <= took <= 1.15 * physics + 0.01
+    if stop_s < 5.0:
+        assert stop["at_rest_s"] - stop["last_command_s"] <= 0.3
     # and stays at rest
     after = logs["body_velocity"][logs.time > stop["at_rest_s"] + 0.05]
     assert np.all(np.hypot(after[:, 0], after[:, 1]) < 0.01)
-    print("watchdog stop", stop)
 
 
 def test_a_stop_message_brakes_at_once(scenario2):

@@ -78,3 +78,61 @@ class NoisyPoseSensor(LeafSystem):
         discrete_state.get_mutable_vector(self._state).SetFromVector(
             np.concatenate([measured, [k + 1]])
         )
+
+
+class PoseLinkDelay(LeafSystem):
+    """A sampled pose as a receiver sees it after a link of constant
+    `latency_s`: each sample of a sensor of period `period_s` (taken at
+    k period_s) is released at k period_s + latency_s, stamped with its
+    release time, as `systems.bridge.converters.PoseReceiver` stamps a pose
+    with its receipt time (so a consumer that takes the stamp as the
+    measurement's time sees it `latency_s` late). 0 < latency_s < period_s.
+
+    .. pydrake_system::
+
+        name: PoseLinkDelay
+        input_ports:
+        - measured_pose
+        output_ports:
+        - pose
+        - valid
+        - timestamp
+
+    ``pose`` (the newest released sample; `initial_pose` before the
+    first), ``valid`` (1 once a sample was released), ``timestamp`` (its
+    release time [s]; -inf before)."""
+
+    def __init__(self, period_s: float, latency_s: float, initial_pose=(0, 0, 0)):
+        super().__init__()
+        if not (math.isfinite(latency_s) and 0.0 < latency_s < period_s):
+            raise ValueError(
+                f"PoseLinkDelay.latency_s = {latency_s!r} is invalid: must be in "
+                f"(0, {period_s:g}) s (less than one sample period)"
+            )
+        self.period_s, self.latency_s = period_s, latency_s
+        self._in = self.DeclareVectorInputPort("measured_pose", 3)
+        # pose (3), valid, timestamp
+        initial = np.concatenate([np.asarray(initial_pose, float), [0.0, -np.inf]])
+        self._state = self.DeclareDiscreteState(initial)
+        self.DeclarePeriodicDiscreteUpdateEvent(period_s, latency_s, self._release)
+        for name, part in (("pose", slice(0, 3)), ("valid", slice(3, 4))):
+            self.DeclareVectorOutputPort(
+                name,
+                part.stop - part.start,
+                lambda ctx, out, part=part: out.SetFromVector(
+                    ctx.get_discrete_state(self._state).value()[part]
+                ),
+                prerequisites_of_calc={self.xd_ticket()},
+            )
+        self.DeclareVectorOutputPort(
+            "timestamp",
+            1,
+            lambda ctx, out: out.SetAtIndex(
+                0, ctx.get_discrete_state(self._state).value()[4]
+            ),
+            prerequisites_of_calc={self.xd_ticket()},
+        )
+
+    def _release(self, context, discrete_state):
+        x = np.concatenate([self._in.Eval(context), [1.0, context.get_time()]])
+        discrete_state.get_mutable_vector(self._state).SetFromVector(x)
