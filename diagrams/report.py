@@ -81,21 +81,33 @@ HARDWARE_FILES = {
     "below); `report DIR` keeps them",
 }
 HARDWARE_SUMMARY_KEYS = {
-    "ended": ("robot, drive", "why the process ended: duration, stopped "
-              "(Ctrl-C, SIGTERM), at_rest (drive: at rest at the goal)"),
-    "link": ("robot, drive", "per received channel (robot: "
-             "MECANUM_WHEEL_COMMAND; drive: MECANUM_POSE, MECANUM_WHEEL_STATUS): "
-             "messages, rejected (malformed or foreign), latency_mean_s, "
-             "latency_p95_s, latency_max_s (receipt minus the sender's utime, "
-             "wall clock [s]), max_gap_s (between receipts), drops (sequence "
-             "jumps), restarts (of the sender), rate_hz"),
-    "watchdog_stops": ("robot", "each entry into the driver's safe state "
-                       "after commands: last_command_s (receipt of the newest "
-                       "command), safe_s, at_rest_s (body speed below 0.01 m/s; "
-                       "null if never), simulated time [s]"),
-    "pacing": ("robot, drive", "realtime_rate (the pace) and max_lag_s (how "
-               "far the simulated time fell behind the wall clock times the "
-               "pace [s]; a process slower than its pace never catches up)"),
+    "ended": (
+        "robot, drive",
+        "why the process ended: duration, stopped "
+        "(Ctrl-C, SIGTERM), at_rest (drive: at rest at the goal)",
+    ),
+    "link": (
+        "robot, drive",
+        "per received channel (robot: "
+        "MECANUM_WHEEL_COMMAND; drive: MECANUM_POSE, MECANUM_WHEEL_STATUS): "
+        "messages, rejected (malformed or foreign), latency_mean_s, "
+        "latency_p95_s, latency_max_s (receipt minus the sender's utime, "
+        "wall clock [s]), max_gap_s (between receipts), drops (sequence "
+        "jumps), restarts (of the sender), rate_hz",
+    ),
+    "watchdog_stops": (
+        "robot",
+        "each entry into the driver's safe state "
+        "after commands: last_command_s (receipt of the newest "
+        "command), safe_s, at_rest_s (body speed below 0.01 m/s; "
+        "null if never), simulated time [s]",
+    ),
+    "pacing": (
+        "robot, drive",
+        "realtime_rate (the pace) and max_lag_s (how "
+        "far the simulated time fell behind the wall clock times the "
+        "pace [s]; a process slower than its pace never catches up)",
+    ),
 }
 
 #: What `plant` writes besides its figures (`PLANT_FIGURES`).

@@ -142,8 +142,12 @@ def test_watchdog_brakes_to_rest_when_the_drive_stops(scenario2, stop_s):
         f"{math.hypot(at_brake[0], at_brake[1]):.2f} m/s in {took:.3f} s, "
         f"the floor's limit {physics:.3f} s"
     )
-    assert physics - 0.01 <= took <= 1.15 * physics + 0.01
-    if stop_s < 5.0:
+    # The limit holds the direction of motion and neglects the rotation
+    # during the stop: a stop that turns the base a little beats it by a few
+    # per cent (measured 8 % at 0.86 m/s with four wheels).
+    assert 0.9 * physics - 0.01 <= took <= 1.15 * physics + 0.01
+    if physics + 0.05 <= 0.3:
+        # Where the floor allows the 0.3 s, the driver keeps it.
         assert stop["at_rest_s"] - stop["last_command_s"] <= 0.3
     # and stays at rest
     after = logs["body_velocity"][logs.time > stop["at_rest_s"] + 0.05]

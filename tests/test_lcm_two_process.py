@@ -135,9 +135,8 @@ def _run_in_namespace(tmp_path, body: str, timeout_s: float = 900):
     it, in `tmp_path`; $run is `python -m diagrams`, $opts the URL and
     --quiet. Returns (stdout, stderr, the processes' logs)."""
     py = sys.executable
-    script = (
-        textwrap.dedent(
-            f"""\
+    script = textwrap.dedent(
+        f"""\
             set -uf  # no globbing: the URL has a "?"
             ip link set lo up
             ip route add 224.0.0.0/4 dev lo
@@ -147,9 +146,7 @@ def _run_in_namespace(tmp_path, body: str, timeout_s: float = 900):
             run="{py} -m diagrams"
             opts="--lcm-url {URL} --quiet"
             """
-        )
-        + textwrap.dedent(body)
-    )
+    ) + textwrap.dedent(body)
     (tmp_path / "run.sh").write_text(script)
     process = subprocess.Popen(
         ["unshare", "-rn", "bash", str(tmp_path / "run.sh")],
@@ -184,7 +181,9 @@ def _scenario2_bank(tmp_path):
     """Scenario 2 with the hypothesis bank, ending at rest at the goal."""
     from diagrams.scenario import load_scenario
 
-    text = (pathlib.Path(ROOT) / "diagrams" / "scenarios" / "scenario2.yaml").read_text()
+    text = (
+        pathlib.Path(ROOT) / "diagrams" / "scenarios" / "scenario2.yaml"
+    ).read_text()
     path = tmp_path / "scenario2_bank.yaml"
     path.write_text(text + "diagnosis: bank\nstop_at_rest_s: 1.0\nduration_s: 25.0\n")
     return path, load_scenario(str(path))
