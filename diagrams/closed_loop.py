@@ -22,6 +22,7 @@ from diagrams.analysis.scenario import RestClock
 from diagrams.builders import (
     PLANT_OUTPUTS,
     Actuation,
+    PoseMeasurement,
     add_actuation,
     add_camera,
     add_excitation_planner,
@@ -30,7 +31,6 @@ from diagrams.builders import (
     add_navigation_controller,
     add_plant,
     add_pose_measurement,
-    PoseMeasurement,
     collect_logs,
     diagnosis_outputs,
     export_outputs,

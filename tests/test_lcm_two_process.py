@@ -11,8 +11,8 @@ itself, so each command it counted came from a drive process (DrakeLcm
 falls back to memq silently when a udpm URL fails: then it counts none)."""
 
 import json
-import pathlib
 import os
+import pathlib
 import shutil
 import signal
 import subprocess
