@@ -191,10 +191,10 @@ def _scenario2_bank(tmp_path):
 
 @pytest.mark.xfail(
     strict=False,
-    reason="the bank's isolation is sensitive to the link's timing jitter: of "
-    "2 runs (pace 0.25) one isolated wheel 1 at 5.37 s and stayed 1.5 cm from "
-    "the one-process run, the other isolated wheel 4 at 5.6 s, then 1 and 4, "
-    "and collided (README, Running on a robot)",
+    reason="the path after the fault turns on milliseconds of link timing: "
+    "without excitations one of 2 runs isolated wheel 4 first and collided; "
+    "with them (one run) wheel 1 at 5.47 s as in one process, 0.5 cm before "
+    "the fault, 5.2 cm over the run (README, Running on a robot)",
 )
 def test_scenario2_as_two_processes_matches_the_one_process_simulation(tmp_path):
     """Done-when item 1: scenario 2 (wheel 1 lost at 5 s), a `robot` and a
@@ -218,7 +218,11 @@ def test_scenario2_as_two_processes_matches_the_one_process_simulation(tmp_path)
     decision in the second after the fault turns on milliseconds of timing
     (the memq lockstep, 1-3 ms on each link, already lies 7-13 cm from
     one-process runs with 1-5 ms of pose latency). Hence xfail, not
-    strict: the done-when holds in some runs, not reliably."""
+    strict: the done-when holds in some runs, not reliably. With the active
+    diagnosis (docs/active_diagnosis.md), one run: wheel 1 isolated at
+    5.47 s in both processes and in the one-process run, the path 0.5 cm
+    from it before the fault and 5.2 cm over the run (the excitations,
+    started a few ms apart, part the paths)."""
     problem = _namespace_problem()
     if problem is not None:
         pytest.skip(f"no private network namespace for udpm: {problem}")
