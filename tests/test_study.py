@@ -71,6 +71,14 @@ def test_wilson_interval_solves_its_defining_quadratic(k, n):
     assert lo2 == pytest.approx(1 - hi) and hi2 == pytest.approx(1 - lo)
 
 
+@pytest.mark.parametrize("n", [10, 13, 86, 1000])
+def test_wilson_interval_holds_an_all_or_nothing_rate(n):
+    # n of n: the bound is 1 exactly (in floating point it came out a hair
+    # below for these n, and the success figure's error bar went negative).
+    assert wilson_interval(n, n)[1] == 1.0
+    assert wilson_interval(0, n)[0] == 0.0
+
+
 def test_real_distributions():
     rng = np.random.default_rng(1)
     u = [Real(uniform=[2.0, 3.0]).draw(rng) for _ in range(2000)]

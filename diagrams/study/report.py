@@ -36,7 +36,9 @@ def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, floa
     denominator = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / denominator
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denominator
-    return (max(0.0, centre - half), min(1.0, centre + half))
+    # It holds p (exactly; in floating point 1.0 came out as 1 - 1e-16 for
+    # n of n, and the success plot's error bar went negative).
+    return (max(0.0, min(p, centre - half)), min(1.0, max(p, centre + half)))
 
 
 #: A run's outcome (`outcome`), in the report's order, with what it means.
