@@ -185,9 +185,9 @@ class ControllerConfig:
     max_speed_mps: float = 0.8
     #: The speed limit with two degrees of freedom left (two faulty wheels,
     #: or a locked one) [m/s]: two wheels brake along few directions (a
-    #: diagonal pair along one, the others after a turn), so a robot at the
-    #: full speed overshoots its goal into the wall (robustness samples 44,
-    #: 64, 81 collide at 0.8 m/s and arrive at 0.4).
+    #: diagonal pair along one, the others after a turn). It applies once
+    #: the pair is believed; the robot covers the diagnosis's delay at the
+    #: speed it had (docs/active_diagnosis.md).
     two_fault_max_speed_mps: float = 0.4
     #: Cap on the wheel speeds that u_d asks for, as a share of the motors'
     #: no-load speed (the rest is headroom for the velocity error and for
