@@ -191,6 +191,7 @@ def add_excitation_planner(
             scenario.goal,
             controller.wheel_speed_cap_radps,
             scenario.position_tolerance_m,
+            scenario.heading_tolerance_rad if scenario.control_heading else None,
         ),
     )
     for name in (

@@ -95,13 +95,13 @@ def _check_url(url: str):
         raise ValueError(f"--lcm-url {url}: must be memq:// or udpm://...")
 
 
-def run_robot_command(args) -> int:
-    from diagrams.hardware import run_robot
-
+def _run_side(args, runner) -> int:
+    """One side of the link (`run_robot` or `run_drive`) on the scenario of
+    `args`, to its end or a stop signal, its outputs written to --out."""
     _check_url(args.lcm_url)
     scenario = _scenario(args)
     with _stop_on_signals(args.quiet) as stop:
-        run = run_robot(
+        run = runner(
             scenario,
             args.lcm_url,
             scenario.duration_s,
@@ -114,24 +114,15 @@ def run_robot_command(args) -> int:
     summary = _write(args, scenario, run)
     print(json.dumps({"out": args.out, **summary}, indent=2, default=str))
     return 0
+
+
+def run_robot_command(args) -> int:
+    from diagrams.hardware import run_robot
+
+    return _run_side(args, run_robot)
 
 
 def run_drive_command(args) -> int:
     from diagrams.hardware import run_drive
 
-    _check_url(args.lcm_url)
-    scenario = _scenario(args)
-    with _stop_on_signals(args.quiet) as stop:
-        run = run_drive(
-            scenario,
-            args.lcm_url,
-            scenario.duration_s,
-            stop,
-            args.realtime_rate,
-            announce=None
-            if args.quiet
-            else lambda line: print(line, file=sys.stderr, flush=True),
-        )
-    summary = _write(args, scenario, run)
-    print(json.dumps({"out": args.out, **summary}, indent=2, default=str))
-    return 0
+    return _run_side(args, run_drive)

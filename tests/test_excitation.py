@@ -27,6 +27,7 @@ from systems.diagnosis.hypothesis_bank import (
     VELOCITY,
     HypothesisBank,
 )
+from systems.model.angles import wrap_angle
 from systems.model.mecanum_model import MecanumModel
 
 MODEL = MecanumModel()
@@ -113,11 +114,9 @@ def test_rollout_of_any_hypotheses_matches_the_whole_bank(rng):
     X[:, EFFECTIVENESS] = rng.uniform(0.2, 1.0, size=(n, 4))
     X[:, 10] = X[:, 11] = 1.0
     tau = rng.normal(scale=0.3, size=4)
-    every, _ = bank.rollout(
-        X, np.arange(n), lambda k, Xk: np.tile(tau, (len(Xk), 1)), 5
-    )
+    every = bank.rollout(X, np.arange(n), lambda k, Xk: np.tile(tau, (len(Xk), 1)), 5)
     pick = np.array([0, 3, 12, 15, 20, 12])
-    some, _ = bank.rollout(X[pick], pick, lambda k, Xk: np.tile(tau, (len(Xk), 1)), 5)
+    some = bank.rollout(X[pick], pick, lambda k, Xk: np.tile(tau, (len(Xk), 1)), 5)
     np.testing.assert_allclose(some, every[:, pick], atol=1e-12)
 
 
@@ -239,6 +238,24 @@ def test_a_run_that_asks_nothing_is_the_run_without_excitations():
     np.testing.assert_array_equal(
         asked.logs["torque_command"], plain.logs["torque_command"]
     )
+
+
+def test_the_health_check_at_the_goal_asks_once_and_finds_the_robot_healthy():
+    scenario = _scenario(
+        excitation=ExcitationConfig(health_check_at_goal=True), stop_at_rest_s=3.0
+    )
+    logs = simulate_scenario(scenario).logs
+    summary = summarize_scenario(scenario, logs)
+    (check,) = summary["diagnosis"]["excitations"]
+    assert check["reason"] == "health_check"
+    # Asked at rest at the goal (the arrival is declared after it).
+    k = np.searchsorted(logs.time, check["start_s"])
+    pose, goal = logs["pose"][k], np.asarray(scenario.goal)
+    assert np.hypot(*(pose[:2] - goal[:2])) < scenario.position_tolerance_m
+    assert abs(wrap_angle(pose[2] - goal[2])) < scenario.heading_tolerance_rad
+    assert check["start_s"] < summary["time_to_goal_s"]
+    assert summary["diagnosis"]["outcome"] == "healthy"
+    assert summary["reached_goal"] and not summary["collided"]
 
 
 def test_a_wrong_isolation_at_a_faults_onset_is_revised_by_an_excitation():

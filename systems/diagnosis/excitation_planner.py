@@ -133,6 +133,7 @@ class ExcitationPlanner(LeafSystem):
         goal,
         wheel_speed_cap_radps: float,
         position_tolerance_m: float = 0.02,
+        heading_tolerance_rad: float | None = None,
     ):
         super().__init__()
         self._bank = bank
@@ -142,6 +143,8 @@ class ExcitationPlanner(LeafSystem):
         self._margin = bank.config.decision_margin
         self._goal = np.asarray(goal, dtype=float)
         self._goal_tolerance = position_tolerance_m
+        #: None: the heading is not controlled (not part of "at the goal").
+        self._heading_tolerance = heading_tolerance_rad
         peak = law.peak_wheel_speed_radps()
         if peak > wheel_speed_cap_radps:
             raise ValueError(
@@ -320,6 +323,10 @@ class ExcitationPlanner(LeafSystem):
             math.hypot(ux, uy) < _REST_SPEED_MPS
             and abs(w) < _REST_YAW_RATE_RADPS
             and math.hypot(*(leader[:2] - self._goal[:2])) < self._goal_tolerance
+            and (
+                self._heading_tolerance is None
+                or abs(wrap_angle(leader[2] - self._goal[2])) < self._heading_tolerance
+            )
         )
 
     # ----------------------------------------------------- the motion
@@ -370,7 +377,7 @@ class ExcitationPlanner(LeafSystem):
             a_ref = np.repeat([r[1] for r in references[k]], n, axis=0)
             return law.torques_for(e, v_ref, a_ref, Xk[:, VELOCITY])
 
-        poses, _ = self._bank.rollout(X0, rows, torques, steps)
+        poses = self._bank.rollout(X0, rows, torques, steps)
         poses = poses.reshape(steps, m, n, 3)
         scores = np.full(m, math.inf)
         for i in range(n):

@@ -540,20 +540,19 @@ class HypothesisBank(LeafSystem):
         return out
 
     def rollout(self, X, hypotheses, torques, steps: int):
-        """Poses (steps, n, 3) and body velocities (steps, n, 3) that the
-        models of `hypotheses` (n indices into `BANK_HYPOTHESES`) predict
-        from states X (n, 12) over `steps` periods, under the torques
-        `torques(k, X)` (n, 4) commanded at the start of step k from the
-        predicted states (the filters' prediction, without measurements)."""
+        """Poses (steps, n, 3) that the models of `hypotheses` (n indices
+        into `BANK_HYPOTHESES`) predict from states X (n, 12) over `steps`
+        periods, under the torques `torques(k, X)` (n, 4) commanded at the
+        start of step k from the predicted states (the filters' prediction,
+        without measurements)."""
         dt = self._period
         poses = np.empty((steps,) + X[:, POSE].shape)
-        velocities = np.empty_like(poses)
         for k in range(steps):
             tau = torques(k, X)
             half = X + 0.5 * dt * self._rate(X, tau, hypotheses)
             X = X + dt * self._rate(half, tau, hypotheses)
-            poses[k], velocities[k] = X[:, POSE], X[:, VELOCITY]
-        return poses, velocities
+            poses[k] = X[:, POSE]
+        return poses
 
     def jacobian(self, X, tau, pull_back=True):
         """d(rate)/dX (n, 12, 12) at states X under torques `tau`; without
