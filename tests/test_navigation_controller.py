@@ -212,6 +212,7 @@ def certified(config=None, workspace=WORKSPACE, goal=GOAL, brake=False, **kwargs
     config.max_wheel_speed_fraction = 1e9
     if not brake:
         config.approach_deceleration_mps2 = 0.0
+        config.approach_coast_time_s = 0.0
     config.allocation = "thesis"
     return NavigationFunctionController(MODEL, workspace, goal, config, **kwargs)
 
@@ -256,11 +257,20 @@ def test_certified_lyapunov_derivative_in_roll_mode(rng, faulty):
         assert L_dot == pytest.approx(expected, rel=1e-4, abs=1e-7)
 
 
+def coast_clearance(nf, p, step):
+    """The least clearance along the segment from p to p + step (world
+    frame), sampled finely."""
+    return min(nf.clearance(p + f * step) for f in np.linspace(0.0, 1.0, 401))
+
+
 def approach_scale(ctrl, q, u_d):
     """The approach brake's s for the demand u_d (body frame) at q, from the
     world's geometry: the largest s <= 1 with s n_j . v_d <= sqrt(2 a d_j)
-    for every obstacle and the wall."""
+    for every obstacle and the wall, and whose coast segment, from q along
+    s T v_d, stays in the free space (found by bisection on sampled
+    clearances)."""
     a = ctrl._config.approach_deceleration_mps2
+    T = ctrl._config.approach_coast_time_s
     nf = ctrl.navigation_function(0)
     ws, rr = nf.workspace, nf.robot_radius
     v_d = (J_I(q[2]) @ u_d)[:2]
@@ -277,31 +287,42 @@ def approach_scale(ctrl, q, u_d):
     rho = outwards @ v_d / dist
     if rho > 0:
         scale = min(scale, math.sqrt(2 * a * (ws.radius - rr - dist)) / rho)
+    if T > 0 and coast_clearance(nf, p, scale * T * v_d) < 0:
+        low, high = 0.0, scale
+        for _ in range(40):
+            mid = 0.5 * (low + high)
+            low, high = (mid, high) if coast_clearance(nf, p, mid * T * v_d) >= 0 else (low, mid)
+        scale = low
     return scale
+
+
+def braked(u_d, s):
+    """The brake scales u_d's translation, not its turn."""
+    return np.array((s * u_d[0], s * u_d[1], u_d[2]))
 
 
 @pytest.mark.parametrize("faulty", [(), (0,)])
 def test_certified_lyapunov_derivative_with_the_approach_brake(rng, faulty):
-    # The brake scales u_d by s(q) in (0, 1] (u_d_dot consistently):
-    # L_dot = -s (rate/2) c |w|^2 - K |e_v|^2. u_d and its rate come from
-    # psi by finite differences and s from the world's geometry, not from
-    # the controller.
+    # The brake scales u_d's translation by s(q) in (0, 1] (u_d_dot
+    # consistently): L_dot = -(rate/2) c (s |w_xy|^2 + w_theta^2) - K |e_v|^2.
+    # u_d and its rate come from psi by finite differences and s from the
+    # world's geometry, not from the controller.
     config = ControllerConfig(saddle_speed_mps=0.0)
     ctrl = certified(config, brake=True)
     gains = config.nominal if not faulty else config.one_fault
     nf = ctrl.navigation_function(len(faulty))
     rate = config.arrival_rate_per_s
-    braked = 0
+    scaled = 0
     for pose, v in random_states(rng, nf, n=40):
         q_dot = J_I(pose[2]) @ v
 
         def braked_u_d(h, pose=pose, q_dot=q_dot):
             q = pose + h * q_dot
             u = certified_velocity(nf, rate, q, np.zeros(3))[0]
-            return approach_scale(ctrl, q, u) * u
+            return braked(u, approach_scale(ctrl, q, u))
 
         s = approach_scale(ctrl, pose, certified_velocity(nf, rate, pose, v)[0])
-        braked += s < 1.0
+        scaled += s < 1.0
         u_d = braked_u_d(0.0)
         u_d_dot = (braked_u_d(1e-5) - braked_u_d(-1e-5)) / 2e-5
         tau = ctrl.compute_torques(pose, v, faulty)
@@ -310,9 +331,48 @@ def test_certified_lyapunov_derivative_with_the_approach_brake(rng, faulty):
         L_dot = nf.gradient(pose) @ q_dot + e @ (v_dot - u_d_dot)
         t = nf.descent_terms(pose)
         w = np.array(t[1:4])
-        expected = -s * 0.5 * rate * t[0] * w @ w - gains.K * e @ e
+        expected = (
+            -0.5 * rate * t[0] * (s * w[:2] @ w[:2] + w[2] ** 2) - gains.K * e @ e
+        )
         assert L_dot == pytest.approx(expected, rel=1e-4, abs=1e-6)
-    assert braked >= 10  # the brake acts on many of these states
+    assert scaled >= 10  # the brake acts on many of these states
+
+
+def test_the_coast_of_the_braked_demand_stays_in_the_free_space(rng):
+    # Wherever the brake acts, the straight coast of T times the demand's
+    # translation keeps a clearance >= 0 (and a faster one would not, where
+    # the coast is what binds), read from the controller's own demand.
+    config = ControllerConfig(saddle_speed_mps=0.0, approach_deceleration_mps2=0.0)
+    ctrl = certified(config, brake=True)
+    nf = ctrl.navigation_function(0)
+    T = config.approach_coast_time_s
+    assert T > 0
+    binding = 0
+    for pose, v in random_states(rng, nf, n=60):
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        u_d = np.array(ctrl._certified_demand(nf, 0.5 * config.arrival_rate_per_s, pose, c, s, *v)[3:6])
+        step = T * (J_I(pose[2]) @ u_d)[:2]
+        assert coast_clearance(nf, pose[:2], step) >= -1e-9
+        free = certified_velocity(nf, config.arrival_rate_per_s, pose, v)[0]
+        if np.linalg.norm(u_d[:2]) < 0.999 * np.linalg.norm(free[:2]):
+            binding += 1
+            assert coast_clearance(nf, pose[:2], 1.01 * step) < 0
+    assert binding >= 10
+
+
+def test_outside_the_free_space_the_controller_brakes():
+    # In a collision phi is undefined; the command brakes the robot's
+    # velocity (every fault state's loop to rest), it does not coast.
+    model = MecanumModel(YoubotParameters())
+    ctrl = NavigationFunctionController(model, WORKSPACE, GOAL, ControllerConfig())
+    inside = (0.4, 0.1 + 0.2 + 0.1, 0.3)  # 0.25 m into the inflated obstacle
+    assert ctrl.navigation_function(0).clearance(inside) < 0
+    for faulty in ((), (0,), (0, 1), (0, 3)):
+        v = np.array((0.3, -0.2, 0.1))
+        tau = ctrl.compute_torques(inside, v, faulty)
+        assert np.all(np.isfinite(tau)) and np.abs(tau).max() > 0
+        v_dot = model.roll_mode_acceleration(v, tau * (np.isin(range(4), faulty) == 0))
+        assert v_dot[:2] @ v[:2] < 0  # the translation slows
 
 
 # A gate of two obstacles and one below it (the arrival study's layout 6):
@@ -338,7 +398,9 @@ def test_the_approach_brake_stops_a_head_on_approach_in_time():
     model = MecanumModel(YoubotParameters())
     for brake, collides in ((0.0, True), (1.0, False)):
         config = ControllerConfig(
-            navigation="certified", approach_deceleration_mps2=brake
+            navigation="certified",
+            approach_deceleration_mps2=brake,
+            approach_coast_time_s=0.0,
         )
         ctrl = NavigationFunctionController(model, GATE_WORLD, GATE_GOAL, config)
         nf = ctrl.navigation_function(0)
@@ -346,8 +408,9 @@ def test_the_approach_brake_stops_a_head_on_approach_in_time():
         poses, _ = roll_mode_run(ctrl, GATE_START, 12.0)
         clearance = min(nf.clearance(q) for q in poses)
         if collides:
-            # At the speed limit the robot cannot brake within 3 cm.
-            assert clearance < -0.05
+            # At the speed limit the robot cannot brake within 3 cm (it
+            # brakes once inside, where phi is undefined).
+            assert clearance < -0.02
         else:
             assert clearance > 0.0
             assert np.hypot(*(poses[-1, :2] - GATE_GOAL[:2])) < 0.02

@@ -87,11 +87,17 @@ a few centimetres of it (the repulsion (gamma_d / k) grad ln beta matters
 only where the obstacle's factor is below about |q - q_g| rho / k): a robot
 aimed at an obstacle would arrive there at the speed limit, too fast to stop
 within that layer. The approach brake (`approach_deceleration_mps2` a)
-scales u_d as a whole by the largest s in (0, 1] with s n_j . J_I u_d <=
+scales u_d's translation by the largest s in (0, 1] with s n_j . J_I u_d <=
 sqrt(2 a d_j) for each obstacle and the wall (n_j the unit direction towards
-it, d_j the clearance), with s's rate in u_d_dot. s > 0 in the free space,
-so it adds no equilibrium, and it multiplies the first term of L_dot as the
-speed caps do. The diagonal pairs' steering, the locked wheel's constraint
+it, d_j the clearance), with s's rate in u_d_dot. It also keeps the coast
+in the free space (`approach_coast_time_s` T): the segment from the robot
+along s T J_I u_d meets no inflated obstacle and stays inside the inflated
+wall. A robot that loses two wheels at speed coasts about that far (a
+diagonal pair cannot brake along its free direction until it has turned;
+the axle damping alone stops that motion within |v| x 1.8 s). The turn is
+not scaled (it moves the robot's disc nowhere). s > 0 in the free space,
+so it adds no equilibrium, and it multiplies the translation's share of
+the first term of L_dot, as the speed caps do. The diagonal pairs' steering, the locked wheel's constraint
 map and the speed caps act on this u_d exactly as on the thesis's.
 
 The demand is a generalized force on task rows T, C tau = s T M_m a* +
@@ -238,14 +244,22 @@ class ControllerConfig:
     #: Certified law: the escape push's speed on the saddle [m/s] (fading
     #: linearly to 0 where |w| reaches saddle_field_m).
     saddle_speed_mps: float = 0.1
-    #: Certified law: the approach brake's deceleration [m/s^2]. u_d (all of
-    #: it, as one scale s in (0, 1]) is slowed so that its approach speed to
+    #: Certified law: the approach brake's deceleration [m/s^2]. u_d's
+    #: translation (as one scale s in (0, 1]) is slowed so that its approach speed to
     #: each obstacle and to the wall is at most sqrt(2 a d), d the clearance:
     #: the robot can stop before contact, although the field of a large k
     #: turns away from an obstacle only within a few centimetres of it
     #: (module docstring). Below the healthy robot's least braking (1.83
     #: m/s^2, docs/safety_filter.md); 0 turns the brake off.
     approach_deceleration_mps2: float = 1.0
+    #: Certified law: the approach brake's coasting time [s]. u_d's
+    #: translation is also slowed so that the straight coast of T times it
+    #: stays in the free space (an exponential coast of time constant T
+    #: covers that distance): a diagonal pair that fails while the robot
+    #: moves along its free direction cannot brake (the axle damping alone
+    #: slows that motion, with a 1.8 s time constant, until a turn brings
+    #: the push axis round). 0 turns it off.
+    approach_coast_time_s: float = 1.5
     #: Traction allocation: the stopping-distance safety filter
     #: (systems.control.safety_filter, docs/safety_filter.md) on or off (off
     #: by default until the studies have measured it).
@@ -286,6 +300,12 @@ class ControllerConfig:
             "controller.approach_deceleration_mps2",
             self.approach_deceleration_mps2,
             ">= 0 m/s^2",
+            lambda v: v >= 0,
+        )
+        check(
+            "controller.approach_coast_time_s",
+            self.approach_coast_time_s,
+            ">= 0 s",
             lambda v: v >= 0,
         )
         check(
@@ -549,7 +569,11 @@ class NavigationFunctionController(LeafSystem):
                 for ob in workspace.obstacles
             )
             + ((workspace.center[0], workspace.center[1], workspace.radius - rr, -1.0),)
-            if self._certified and self._config.approach_deceleration_mps2 > 0.0
+            if self._certified
+            and (
+                self._config.approach_deceleration_mps2 > 0.0
+                or self._config.approach_coast_time_s > 0.0
+            )
             else ()
         )
         self._nf = navigation_functions(
@@ -733,14 +757,28 @@ class NavigationFunctionController(LeafSystem):
             a0, a1, a2 = accel.tolist()
         demand = setup.demand_map @ np.array((a0, a1, a2, ux, uy, w, w * uy, w * ux))
         if not math.isfinite(demand.sum()):
-            # Outside the free space (a collision) phi is undefined: stop
-            # driving rather than feed NaN to the motors.
-            return np.zeros(4)
+            # Outside the free space (a collision) phi is undefined: brake
+            # to rest with the velocity loop rather than coast on.
+            a0, a1, a2 = self._stop_acceleration(setup, pose, velocity).tolist()
+            demand = setup.demand_map @ np.array(
+                (a0, a1, a2, ux, uy, w, w * uy, w * ux)
+            )
         k = setup.T.shape[0]
         d1, d0 = demand[:k], demand[k:]
         if self._allocator is None:
             return self._thesis_allocation(setup.C, d1 + d0, setup.healthy, setup.e)
         return self._traction_allocation(setup, d1, d0, pose, velocity, ux, uy, w)
+
+    def _stop_acceleration(self, setup: _FaultSetup, pose, velocity) -> np.ndarray:
+        """The body acceleration of a velocity loop to rest (u_d = 0) in the
+        believed fault state: on the locked wheel's constraint, or the
+        diagonal pair's steering towards rest."""
+        rest = np.zeros(3)
+        if setup.on_lock is not None:
+            return setup.on_lock @ (-setup.gains.K * velocity)[:2]
+        if setup.steer:
+            return self._steer(setup.healthy, pose, velocity, rest, rest)
+        return -setup.gains.K * velocity
 
     def _certified_demand(self, nf: NavigationFunction, rate, pose, c, s, ux, uy, w):
         """The certified law's (descent, u_d, u_d_dot) before the speed caps,
@@ -777,52 +815,82 @@ class NavigationFunctionController(LeafSystem):
         return -cc * b0, -cc * b1, -cc * w2, e0, e1, e2, f0, f1, f2
 
     def _approach_brake(self, pose, c, s, ux, uy, w, e0, e1, e2, f0, f1, f2):
-        """The certified u_d = (e0, e1, e2) and its rate (f0, f1, f2) scaled by
-        the approach brake's s in (0, 1]: the largest s with an approach speed
-        s (n_j . v_d) <= sqrt(2 a d_j) to every obstacle and the wall (n_j the
-        unit world direction towards it, d_j the clearance, v_d the world
-        velocity of u_d), and s's rate along the motion in the rate (the
-        active barrier's: d(s u)/dt = s u_dot + s_dot u)."""
+        """The certified u_d = (e0, e1, e2) and its rate (f0, f1, f2), their
+        translation scaled by the approach brake's s in (0, 1]: the largest
+        s with
+
+        - an approach speed s (n_j . v_d) <= sqrt(2 a d_j) to every obstacle
+          and the wall (n_j the unit world direction towards it, d_j the
+          clearance, v_d the world velocity of u_d), and
+        - a coast that stays in the free space: the segment from the
+          position p along s T v_d (T = approach_coast_time_s, the distance
+          an exponential coast of time constant T covers) touches no
+          inflated obstacle and leaves the inflated wall's disc nowhere,
+
+        and s's rate along the motion in the rate (the active barrier's:
+        d(s u)/dt = s u_dot + s_dot u)."""
         vx, vy = c * e0 - s * e1, s * e0 + c * e1
         x, y = float(pose[0]), float(pose[1])
-        a2 = 2.0 * self._config.approach_deceleration_mps2
+        cfg = self._config
+        a2 = 2.0 * cfg.approach_deceleration_mps2
+        coast = cfg.approach_coast_time_s
         scale, active = 1.0, None
         for cx, cy, radius, sign in self._brake_geometry:
-            nx, ny = sign * (cx - x), sign * (cy - y)
-            towards = nx * vx + ny * vy
-            if not towards > 0.0:
-                continue
-            dist = math.hypot(nx, ny)
-            rho = towards / dist
+            qx, qy = x - cx, y - cy  # from the centre to the robot
+            dist = math.hypot(qx, qy)
             d = sign * (dist - radius)
             if not d > 0.0:
                 continue  # outside the free space: the demand is NaN anyway
-            limit2 = a2 * d
-            if rho * rho * scale * scale <= limit2:
-                continue
-            scale = math.sqrt(limit2) / rho
-            active = (nx / dist, ny / dist, dist, d, rho, sign)
+            nx, ny = -sign * qx / dist, -sign * qy / dist  # towards it
+            rho = nx * vx + ny * vy
+            if a2 > 0.0 and rho > 0.0 and rho * scale > math.sqrt(a2 * d):
+                scale = math.sqrt(a2 * d) / rho
+                active = (False, nx, ny, dist, d, rho, sign)
+            if coast > 0.0:
+                # |q + sigma u|^2 = radius^2 along the coast u = T v_d: the
+                # wall's exit (the larger root) or an obstacle's entry (the
+                # smaller, when the line meets it ahead).
+                ux_, uy_ = coast * vx, coast * vy
+                uu = ux_ * ux_ + uy_ * uy_
+                qu = qx * ux_ + qy * uy_
+                disc = qu * qu - uu * (dist * dist - radius * radius)
+                if uu > 0.0 and disc > 0.0:
+                    root = (-qu - sign * math.sqrt(disc)) / uu
+                    if 0.0 < root < scale:
+                        scale = root
+                        active = (True, qx, qy, ux_, uy_, radius, sign)
         if active is None:
             return e0, e1, e2, f0, f1, f2
-        nx, ny, dist, d, rho, sign = active
-        # s = sqrt(2 a d) / rho: s_dot = s (d_dot / (2 d) - rho_dot / rho),
-        # d_dot = -n . p_dot, n_dot = -sign (p_dot - n (n . p_dot)) / dist,
-        # rho_dot = n_dot . v_d + n . dv_d/dt, dv_d/dt = R f + w (-v_dy, v_dx).
         px, py = c * ux - s * uy, s * ux + c * uy
-        n_p = nx * px + ny * py
-        ndx = -sign * (px - nx * n_p) / dist
-        ndy = -sign * (py - ny * n_p) / dist
+        # dv_d/dt = R f + w (-v_dy, v_dx).
         adx = c * f0 - s * f1 - w * vy
         ady = s * f0 + c * f1 + w * vx
-        rho_dot = ndx * vx + ndy * vy + nx * adx + ny * ady
-        scale_dot = scale * (-n_p / (2.0 * d) - rho_dot / rho)
+        if active[0]:
+            # g = |q + s u|^2 - radius^2 = 0, m = q + s u: s_dot = -(m . p_dot +
+            # s m . u_dot) / (m . u), u_dot = T dv_d/dt.
+            _, qx, qy, ux_, uy_, radius, sign = active
+            mx, my = qx + scale * ux_, qy + scale * uy_
+            scale_dot = -(
+                mx * px + my * py + scale * coast * (mx * adx + my * ady)
+            ) / (mx * ux_ + my * uy_)
+        else:
+            # s = sqrt(2 a d) / rho: s_dot = s (d_dot / (2 d) - rho_dot / rho),
+            # d_dot = -n . p_dot, n_dot = -sign (p_dot - n (n . p_dot)) / dist,
+            # rho_dot = n_dot . v_d + n . dv_d/dt.
+            _, nx, ny, dist, d, rho, sign = active
+            n_p = nx * px + ny * py
+            ndx = -sign * (px - nx * n_p) / dist
+            ndy = -sign * (py - ny * n_p) / dist
+            rho_dot = ndx * vx + ndy * vy + nx * adx + ny * ady
+            scale_dot = scale * (-n_p / (2.0 * d) - rho_dot / rho)
+        # The turn is left as it is: it moves the robot's disc nowhere.
         return (
             scale * e0,
             scale * e1,
-            scale * e2,
+            e2,
             scale * f0 + scale_dot * e0,
             scale * f1 + scale_dot * e1,
-            scale * f2 + scale_dot * e2,
+            f2,
         )
 
     def _saddle_push(self, w0, w1, a, b, d, m2):
