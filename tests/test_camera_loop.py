@@ -185,9 +185,7 @@ def test_dropped_frames_and_an_occlusion():
     scenario = camera_scenario(
         "scenario1", 30.0, drop_probability=0.1, occlusions=[[3.0, 3.5]], seed=3
     )
-    # The thesis's law (camera gains): with the certified law the robot
-    # drives at 0.7 m/s through the occlusion and the bank isolates wheel 1
-    # for a moment (retracted by an excitation: the next test).
+    # The thesis's law (camera gains); the certified law: the next test.
     scenario.controller = dataclasses.replace(
         scenario.controller_config(), navigation="thesis"
     )
@@ -205,22 +203,26 @@ def test_dropped_frames_and_an_occlusion():
     check_goal(summary)
 
 
-def test_an_occlusion_read_as_a_fault_is_retracted_by_an_excitation():
-    # The same occlusion with the certified law: the robot drives through it
-    # at 0.7 m/s, the bank reads the re-acquired marker's jump as wheel 1
-    # failing, the loop asks its wheels, "no fault" answers by the decision
-    # margin, and the isolation is retracted; the robot arrives.
+def test_an_occlusion_at_speed_is_not_read_as_a_fault():
+    # The same occlusion with the certified law: the robot drives blind
+    # through it at up to 1.1 m/s, and two wheels reach the motors' voltage
+    # limit (their commands are not delivered). The bank models that limit
+    # (HypothesisBank.delivered_torques), so no wheel looks weak: no fault
+    # is detected, not even for a moment. (Without it the bank isolated
+    # wheel 1, or with the onset restart wheels 2 and 3, for good.)
     scenario = camera_scenario(
         "scenario1", 30.0, drop_probability=0.1, occlusions=[[3.0, 3.5]], seed=3
     )
     scenario.diagnosis = "bank"
     run = simulate_scenario(scenario)
     summary = summarize_scenario(run.scenario, run.logs)
+    occluded = (run.logs.time >= 3.0) & (run.logs.time < 3.6)
+    shortfall = np.abs(run["torque_command"] - run["applied_torque"])[occluded]
+    assert shortfall.max() > 0.5  # a motor at its limit
     diagnosis = summary["diagnosis"]
     assert diagnosis["isolated_wheels"] == []
     assert diagnosis["outcome"] == "healthy"
-    assert any(e["leader_after"] == "none" for e in diagnosis["excitations"])
-    assert not run["fault_state"][-1].any()
+    assert not run["fault_state"].any() and not run["detected"].any()
     check_goal(summary)
 
 

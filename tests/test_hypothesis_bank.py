@@ -20,21 +20,26 @@ from systems.sensors.pose_sensor import PoseNoiseConfig
 MODEL = MecanumModel()
 
 
-def test_filter_jacobian_matches_finite_differences(rng):
-    # Every hypothesis, the locked ones (constrained dynamics) included.
+@pytest.mark.parametrize("speed, torque", [(0.3, 1.0), (1.0, 4.0)])
+def test_filter_jacobian_matches_finite_differences(rng, speed, torque):
+    # Every hypothesis, the locked ones (constrained dynamics) included; at
+    # 1 m/s and 4 N m commands some wheels sit on the motor's falling bound.
     bank = HypothesisBank(MODEL, 1 / 30)
     n = len(BANK_HYPOTHESES)
     X = np.concatenate(
         [
             rng.normal(size=(n, 3)),
-            rng.normal(scale=0.3, size=(n, 3)),
+            rng.normal(scale=speed, size=(n, 3)),
             rng.uniform(0, 1, size=(n, 4)),
             rng.uniform(0.8, 1.2, size=(n, 1)),
             rng.uniform(0.5, 2.0, size=(n, 1)),
         ],
         axis=1,
     )
-    tau = rng.normal(size=4)
+    tau = rng.normal(scale=torque, size=4)
+    if speed > 0.5:
+        delivered = bank.delivered_torques(X, tau)[0]
+        assert (delivered != X[:, 6:10] * tau).any()  # the bound binds
     J = bank.jacobian(X, tau)
     h = 1e-6
     for j in range(NUM_STATES):
@@ -175,6 +180,29 @@ def test_a_lost_diagonal_pair_looks_locked_and_is_not_believed_so():
     np.testing.assert_array_equal(run.believed_locked, 0.0)
 
 
+def test_the_bank_delivers_what_the_motors_can_give():
+    # A command beyond the motor's voltage-limited torque at the wheel's
+    # speed delivers the bound (the plant's actuators, systems.model.motor):
+    # the bank does not read a motor at its limit as a weak wheel.
+    from systems.model.motor import MotorCurve
+
+    bank = HypothesisBank(MODEL, 1 / 30)
+    motor = MotorCurve(MODEL.params)
+    n = len(BANK_HYPOTHESES)
+    X = np.zeros((n, NUM_STATES))
+    X[:, 3] = 1.2  # 1.2 m/s forward: the wheels at 24 of 27.7 rad/s
+    X[:, 6:10], X[:, 10:] = 1.0, 1.0
+    speeds = MODEL.H @ X[0, 3:6] / MODEL.params.wheel_radius_m
+    tau = np.sign(speeds) * 4.0  # driving, beyond the bound at that speed
+    delivered, by_effectiveness, _ = bank.delivered_torques(X, tau)
+    np.testing.assert_allclose(delivered[0], motor.clip(tau, speeds))
+    assert np.all(np.abs(delivered[0]) < 4.0)
+    np.testing.assert_array_equal(by_effectiveness[0], 0.0)
+    # Well within the bound, effectiveness times the command.
+    small = 0.1 * np.sign(speeds)
+    np.testing.assert_allclose(bank.delivered_torques(X, small)[0][0], small)
+
+
 def test_locked_hypotheses_keep_their_wheels_still():
     # The constrained dynamics: from any state a locked hypothesis's
     # acceleration pulls its locked wheels' speeds back to zero at the
@@ -234,6 +262,33 @@ def test_the_controller_keeps_using_a_wheel_the_bank_estimates_usable():
     assert np.abs(after).max() > 0.1
 
 
+def test_a_weakened_pair_keeps_the_heading_controlled():
+    # Wheels 2 and 4 deliver 0.32 of their torque from 3 s (above
+    # usable_above, 0.3): isolated, they stay usable with their estimate,
+    # so three degrees of freedom are left and the robot arrives with its
+    # goal heading. (With "usable" meaning surely above 0.3, an estimate of
+    # 0.32 never was: the heading was dropped and the run ended 2.6 rad off.)
+    from diagrams.analysis.scenario import summarize_scenario
+    from diagrams.closed_loop import simulate_scenario
+    from diagrams.scenario import WheelFaultConfig, load_scenario
+
+    scenario = load_scenario("scenario1")
+    scenario.diagnosis = "bank"
+    scenario.duration_s, scenario.stop_at_rest_s = 30.0, 1.0
+    scenario.faults.wheels, scenario.faults.time_s = [2, 4], 3.0
+    scenario.faults.kinds = [
+        WheelFaultConfig(w, "partial", 0.32) for w in scenario.faults.wheels
+    ]
+    logs = simulate_scenario(scenario).logs
+    summary = summarize_scenario(scenario, logs)
+    assert summary["diagnosis"]["isolated_wheels"] == [2, 4]
+    assert summary["reached_goal"] and not summary["collided"]
+    assert summary["final_heading_error_rad"] < scenario.heading_tolerance_rad
+    # Still driven after the isolation.
+    isolated = logs["fault_state"][:, 1] > 0.5
+    assert np.abs(logs["torque_command"][isolated][:, [1, 3]]).max() > 0.1
+
+
 def test_a_robot_resting_at_its_goal_is_not_taken_for_a_locked_one():
     # Scenario 1, fault-free, the bank in the loop: the robot rests at its
     # goal for the last 35 s. The restarted locked hypotheses predict a
@@ -275,7 +330,43 @@ def test_a_single_fault_does_not_grow_into_a_pair_at_its_onset():
     row = run_sample(study, base, 940)
     assert row["fault_set"] == "2" and row["status"] == "ok"
     assert row["diagnosis.isolated_wheels"] == "2"
-    assert row["diagnosis.isolation_time_s"] < row["fault_time_s"] + 1.0
+    # (1.12 s after the onset: the fault hypotheses restart at the
+    # suspected onset, bank.onset_restart_margin, and race from there.)
+    assert row["diagnosis.isolation_time_s"] < row["fault_time_s"] + 1.5
+
+
+@pytest.mark.parametrize("restart", [True, False])
+def test_a_pair_lost_at_speed_is_isolated_right_first(monkeypatch, restart):
+    # Robustness samples 3 and 44: wheels 1&3 and 1&4 fail at 0.43 s and
+    # 0.6 s, the robot at 0.8 m/s. Restarted at the suspected onset, every
+    # fault hypothesis races from there and the pair is the first set
+    # isolated. Without the restart the hypotheses holding 1 and 3 (or 4)
+    # had seen them healthy for the whole run and lagged: another set led
+    # by the margin first and was isolated, to be revised by an excitation.
+    import functools
+
+    import diagrams.builders
+    from diagrams.study.config import load_study
+    from diagrams.study.runner import run_sample
+
+    if not restart:
+        monkeypatch.setattr(
+            diagrams.builders,
+            "BankConfig",
+            functools.partial(BankConfig, onset_restart_margin=None),
+        )
+    study, base = load_study("robustness")
+    right_first = []
+    for sample, pair in ((3, "1,3"), (44, "1,4")):
+        row = run_sample(study, base, sample)
+        assert row["status"] == "ok" and row["fault_set"] == pair.replace(",", "+")
+        right_first.append(
+            row["diagnosis.isolated_wheels"] == pair
+            and row["diagnosis.final_isolation_time_s"]
+            == row["diagnosis.isolation_time_s"]
+        )
+    # (Without it, sample 3 ended believing 2&3, sample 44 was revised.)
+    assert right_first == ([True, True] if restart else [False, False])
 
 
 def _growth_of_a_diagonal_pair(duration_s=12.0, excitation=False):

@@ -91,8 +91,12 @@ class ExcitationConfig:
     #: A fault detected but not isolated for this long triggers one [s].
     isolation_bound_s: float = 0.3
     #: Revisions, ambiguities and kinds are asked only this long after the
-    #: bank first detected a fault [s]: its onset's transient settles.
-    onset_settle_s: float = 1.0
+    #: bank first detected a fault [s]: its onset's transient settles. (1 s
+    #: before the bank restarted its fault hypotheses at a suspected onset,
+    #: `bank.onset_restart_margin`: in the first 200 robustness runs the
+    #: final set's delay p95 went 3.29 s -> 2.47 s with the restart, 2.02 s
+    #: with it and 0.3 s.)
+    onset_settle_s: float = 0.3
     #: Peak speed of a translation [m/s].
     speed_mps: float = 0.15
     #: Peak yaw rate of a turn [rad/s].

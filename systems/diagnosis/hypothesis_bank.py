@@ -3,10 +3,12 @@
 For each of 21 hypotheses an extended Kalman filter runs the reduced
 roll-mode model of `systems.model.mecanum_model` on the measured poses,
 
-    M_m(mu) v_dot = A_m (e * tau) - delta D_m v - mu C(v) + H_L^T lambda,
+    M_m(mu) v_dot = A_m sat(e * tau) - delta D_m v - mu C(v) + H_L^T lambda,
 
 with tau the commanded torques, e the effectiveness of each wheel (the
-fraction of its commanded torque it delivers: 1 healthy, 0 lost), D_m v
+fraction of its commanded torque it delivers: 1 healthy, 0 lost), sat the
+motors' speed-dependent bounds at the hypothesis's wheel speeds
+(`systems.model.motor`; a motor at its voltage limit is not a weak wheel), D_m v
 the axle damping and C(v) the Coriolis terms of B_m, and
 M_m(mu) = M_m + (mu - 1) diag(M_T, M_T, I_T). A hypothesis estimates the
 effectiveness of the wheels it holds faulty (the others are 1) and, like
@@ -67,6 +69,7 @@ from systems.model.faults import (
     fault_mask,
 )
 from systems.model.mecanum_model import NUM_WHEELS, MecanumModel, lock_bits
+from systems.model.motor import MotorCurve
 from systems.model.validation import check_fields
 
 #: Filter state: pose (3), body velocity (3), wheel effectiveness (4),
@@ -125,9 +128,13 @@ class BankConfig:
     #: An isolated wheel estimated below this is unusable for the
     #: controller (``unusable_wheels``); above it, used with its estimate.
     usable_above: float = 0.3
-    #: ... and only when that holds this many standard deviations below
-    #: the estimate.
+    #: ... and only when the estimate less this many standard deviations
+    #: is above `usable_floor`: a lost wheel whose estimate has not come
+    #: down yet is not driven, a weak one that is surely not lost is (a
+    #: wheel estimated at 0.31 with a small spread keeps the third degree of
+    #: freedom, the heading, controlled).
     usable_sigmas: float = 2.0
+    usable_floor: float = 0.15
     #: Prior of the effectiveness of a wheel that a hypothesis holds faulty.
     effectiveness_prior: float = 0.5
     effectiveness_prior_sigma: float = 0.35
@@ -141,6 +148,13 @@ class BankConfig:
     #: unknown time: one lagging the leader by more restarts from it. Above
     #: `decision_margin`, so that a leader can lead the restarted ones.
     lock_onset_margin: float = 24.0
+    #: With an excitation planner, in free motion before a decision: when a
+    #: faulty conclusion first leads "no fault" by this, every fault
+    #: hypothesis restarts from the leader's state at the leader's
+    #: likelihood (its faulty wheels back at the prior; `_restart_at_onset`).
+    #: The race between the fault sets starts at the onset, not seconds
+    #: before it. None: never.
+    onset_restart_margin: float | None = 4.0
     #: Lead a locked pair needs over the same pair lost to be believed. A
     #: lost diagonal pair's remaining wheels push the robot along the
     #: diagonal that keeps the lost ones (nearly) still, as if locked: its
@@ -193,7 +207,7 @@ class BankConfig:
         check_fields(
             self,
             "bank.",
-            ("faulty_below", "effectiveness_prior", "usable_above"),
+            ("faulty_below", "effectiveness_prior", "usable_above", "usable_floor"),
             "in (0, 1)",
             lambda v: 0 < v < 1,
         )
@@ -211,6 +225,11 @@ class BankConfig:
             "an integer >= 1",
             lambda v: v >= 1 and v == int(v),
         )
+        if self.onset_restart_margin is not None:
+            check_fields(
+                self, "bank.", ("onset_restart_margin",), "> 0 (or null)",
+                lambda v: v > 0,
+            )
         if self.lock_onset_margin <= self.decision_margin:
             raise ValueError(
                 f"bank.lock_onset_margin = {self.lock_onset_margin!r} is invalid: "
@@ -236,6 +255,7 @@ _Status = namedview(
         "growing_since",
         "excitation_active",
         "locked_lead",
+        "suspected",
     ],
 )
 
@@ -312,8 +332,8 @@ class HypothesisBank(LeafSystem):
     - ``unusable_wheels`` (4), ``believed_effectiveness`` (4): what a
       controller that keeps using a weakened wheel reads (the closed loop
       feeds them to its ``fault_state`` and ``wheel_effectiveness``): the
-      isolated wheels that are locked or estimated below `usable_above`
-      (within `usable_sigmas` standard deviations);
+      isolated wheels that are locked, estimated below `usable_above`, or
+      not surely (`usable_sigmas` standard deviations) above `usable_floor`;
       the decided estimate of each isolated wheel in steps of 0.05 (1
       elsewhere and before any decision).
     - ``log_likelihoods`` (21): the windowed log-likelihoods, in the order
@@ -386,6 +406,9 @@ class HypothesisBank(LeafSystem):
         )
         self._body_inertia = model.M[:3, :3]
         self._D = model.reduced_damping
+        self._motor = MotorCurve(model.params)
+        #: Wheel speeds [rad/s] from body velocities: v @ _wheel_rates.T.
+        self._wheel_rates = model.H / model.params.wheel_radius_m
         self._pose = self.DeclareVectorInputPort("measured_pose", 3)
         self._tau = self.DeclareVectorInputPort("torque_command", 4)
         self._motion = self.DeclareVectorInputPort("motion_index", 1)
@@ -480,6 +503,32 @@ class HypothesisBank(LeafSystem):
         P = (self._free * sigma**2)[:, :, None] * np.eye(NUM_STATES)
         return X, P
 
+    def delivered_torques(self, X, tau):
+        """The torques (n, 4) the wheels of states X deliver under the
+        commanded `tau` (4, or (n, 4)): effectiveness times the command,
+        within the motor's speed-dependent bounds at each state's wheel
+        speeds (as the plant's actuators limit it: a command the motor
+        cannot give at that speed is not a weak wheel), and their
+        derivatives (n, 4) with respect to the effectiveness and to the
+        wheel speed."""
+        wanted = X[:, EFFECTIVENESS] * tau
+        speeds = X[:, VELOCITY] @ self._wheel_rates.T
+        motor = self._motor
+        upper, lower = motor.upper(speeds), motor.lower(speeds)
+        delivered = np.clip(wanted, lower, upper)
+        free = delivered == wanted
+        # A bound below the current limit falls with the speed at the
+        # motor's slope (both bounds: d upper / d speed = d lower / d speed).
+        at_bound = np.where(delivered == upper, upper, lower)
+        sloped = ~free & (np.abs(at_bound) > 0.0) & (
+            np.abs(at_bound) < motor.current_limit
+        )
+        return (
+            delivered,
+            np.where(free, tau, 0.0),
+            np.where(sloped, -motor.slope, 0.0),
+        )
+
     def accelerations(self, X, tau, hypotheses=None):
         """Body accelerations (n, 3) of states X (n, 12) under the commanded
         torques `tau` (4, or a row (n, 4) for each), and the pieces of their
@@ -498,7 +547,7 @@ class HypothesisBank(LeafSystem):
         damping = v @ self._D.T
         coriolis = model.reduced_bias(v) - damping
         force = (
-            (X[:, EFFECTIVENESS] * tau) @ model.A_m.T
+            self.delivered_torques(X, tau)[0] @ model.A_m.T
             - delta[:, None] * damping
             - mu[:, None] * coriolis
         )
@@ -573,7 +622,13 @@ class HypothesisBank(LeafSystem):
         J[:, VELOCITY, VELOCITY] = -M_inv @ (
             delta[:, None, None] * self._D + mu[:, None, None] * coriolis_jacobian
         )
-        J[:, VELOCITY, EFFECTIVENESS] = M_inv @ (model.A_m * tau)
+        _, by_effectiveness, by_speed = self.delivered_torques(X, tau)
+        J[:, VELOCITY, EFFECTIVENESS] = M_inv @ (
+            model.A_m[None] * by_effectiveness[:, None, :]
+        )
+        J[:, VELOCITY, VELOCITY] += M_inv @ (
+            (model.A_m[None] * by_speed[:, None, :]) @ self._wheel_rates
+        )
         J[:, VELOCITY, MASS] = np.einsum(
             "kij,kj->ki", M_inv, -(a @ self._body_inertia.T) - coriolis
         )
@@ -674,6 +729,39 @@ class HypothesisBank(LeafSystem):
         P[lagging] = P[leader] * self._free_pairs[lagging]
         L[lagging] = -margin
         penalties[lagging] = margin
+
+    def _restart_at_onset(self, X, P, L, penalties):
+        """A fault's onset suspected (a faulty conclusion leads "no fault"
+        by `onset_restart_margin`): every fault hypothesis restarts from the
+        leader's state at the leader's likelihood, free effectiveness back
+        at the prior, locked wheels locked: the fault sets race from the
+        onset, and a set is isolated on what follows. (Restarted at the
+        likelihood of "no fault" instead, the first 200 robustness runs
+        isolated the final set later: delay p95 2.95 s against 2.37 s.)
+        Before it, the hypotheses that
+        hold the right wheels faulty had seen them healthy for seconds (an
+        estimate near 1 with a small variance that follows the fault only at
+        the drift's pace), and a wrong set, less well seen, explained the
+        onset's transient best for long enough to be isolated."""
+        c = self._config
+        leader = int(np.argmax(L))
+        free, locked = self._fault_index, self._locked_index
+        X[free] = X[leader]
+        X[free, EFFECTIVENESS] = np.where(
+            self._faulty[free] > 0, c.effectiveness_prior, 1.0
+        )
+        P[free] = P[leader] * self._free_pairs[free]
+        P[free, EFFECTIVENESS, :] = 0.0
+        P[free, :, EFFECTIVENESS] = 0.0
+        diagonal = np.arange(EFFECTIVENESS.start, EFFECTIVENESS.stop)
+        P[free[:, None], diagonal, diagonal] = (
+            self._faulty[free] * c.effectiveness_prior_sigma**2
+        )
+        X[locked] = X[leader]
+        X[locked, EFFECTIVENESS] = 1.0 - self._locked[locked]
+        P[locked] = P[leader] * self._free_pairs[locked]
+        L[free], L[locked] = L[leader], L[leader]
+        penalties[free], penalties[locked] = 0.0, 0.0
 
     def _restart_lagging_faults(self, X, P, L, penalties):
         """In free motion a wheel may fail at any time too: a hypothesis
@@ -786,6 +874,26 @@ class HypothesisBank(LeafSystem):
 
         concluded = self.conclusions(X)
         groups = self.groups(concluded, L)
+        if (
+            measured
+            and asked
+            and motion < 0
+            and status.outcome == PENDING
+            and c.onset_restart_margin is not None
+        ):
+            healthy_L = groups.get((), (-math.inf,))[0]
+            faulty_L = max((v[0] for g, v in groups.items() if g), default=-math.inf)
+            if status.suspected < 0.5 and faulty_L - healthy_L > c.onset_restart_margin:
+                self._restart_at_onset(X, P, L, penalties)
+                status.suspected = 1.0
+                store(self._means, X.ravel())
+                store(self._covariances, P.ravel())
+                store(self._likelihoods, L)
+                store(self._onset_penalties, penalties)
+                concluded = self.conclusions(X)
+                groups = self.groups(concluded, L)
+            elif healthy_L - faulty_L > c.decision_margin:
+                status.suspected = 0.0  # no fault after all: watch again
         store(
             self._conclusion_likelihoods,
             [groups.get(h, (-math.inf,))[0] for h in HYPOTHESES],
@@ -866,7 +974,7 @@ class HypothesisBank(LeafSystem):
                 # has not come down yet, driven with 1 / e times its share,
                 # would make the whole robot lurch.
                 sigma = np.sqrt(np.maximum(P[k].diagonal()[EFFECTIVENESS], 0.0))
-                doubtful = estimate - c.usable_sigmas * sigma < c.usable_above
+                doubtful = estimate - c.usable_sigmas * sigma < c.usable_floor
                 isolated *= (believed < c.usable_above) | doubtful | (locked > 0)
             # Inconclusive: no wheel that a candidate holds faulty is relied on.
             store(self._unusable, isolated)
