@@ -42,6 +42,22 @@ faults:
   kinds: []
   oracle_delay_s: 0.0
 diagnosis: oracle
+excitation:
+  enabled: true
+  isolation_bound_s: 0.3
+  onset_settle_s: 0.3
+  speed_mps: 0.15
+  yaw_rate_radps: 0.6
+  ramp_s: 0.25
+  cruise_distance_m: 0.05
+  brake_s: 0.3
+  brake_acceleration_mps2: 1.0
+  velocity_gain_per_s: 2.0
+  clearance_m: 0.05
+  max_requests: 4
+  cooldown_s: 0.5
+  competitors: 3
+  health_check_at_goal: false
 camera:
   enabled: false
   latency_s: 0.0

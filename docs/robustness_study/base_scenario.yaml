@@ -45,7 +45,7 @@ diagnosis: oracle
 excitation:
   enabled: true
   isolation_bound_s: 0.3
-  onset_settle_s: 1.0
+  onset_settle_s: 0.3
   speed_mps: 0.15
   yaw_rate_radps: 0.6
   ramp_s: 0.25
