@@ -193,8 +193,9 @@ def _scenario2_bank(tmp_path):
     strict=False,
     reason="the path after the fault turns on milliseconds of link timing: "
     "without excitations one of 2 runs isolated wheel 4 first and collided; "
-    "with them (one run) wheel 1 at 5.47 s as in one process, 0.5 cm before "
-    "the fault, 5.2 cm over the run (README, Running on a robot)",
+    "with them and the onset restart (one run) wheel 1 at 6.07 s (one "
+    "process 5.84 s), 1.2 cm before the fault, 12.9 cm over the run (README, "
+    "Running on a robot)",
 )
 def test_scenario2_as_two_processes_matches_the_one_process_simulation(tmp_path):
     """Done-when item 1: scenario 2 (wheel 1 lost at 5 s), a `robot` and a

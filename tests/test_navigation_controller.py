@@ -291,7 +291,11 @@ def approach_scale(ctrl, q, u_d):
         low, high = 0.0, scale
         for _ in range(40):
             mid = 0.5 * (low + high)
-            low, high = (mid, high) if coast_clearance(nf, p, mid * T * v_d) >= 0 else (low, mid)
+            low, high = (
+                (mid, high)
+                if coast_clearance(nf, p, mid * T * v_d) >= 0
+                else (low, mid)
+            )
         scale = low
     return scale
 
@@ -350,7 +354,8 @@ def test_the_coast_of_the_braked_demand_stays_in_the_free_space(rng):
     binding = 0
     for pose, v in random_states(rng, nf, n=60):
         c, s = math.cos(pose[2]), math.sin(pose[2])
-        u_d = np.array(ctrl._certified_demand(nf, 0.5 * config.arrival_rate_per_s, pose, c, s, *v)[3:6])
+        rate = 0.5 * config.arrival_rate_per_s
+        u_d = np.array(ctrl._certified_demand(nf, rate, pose, c, s, *v)[3:6])
         step = T * (J_I(pose[2]) @ u_d)[:2]
         assert coast_clearance(nf, pose[:2], step) >= -1e-9
         free = certified_velocity(nf, config.arrival_rate_per_s, pose, v)[0]

@@ -847,18 +847,18 @@ class NavigationFunctionController(LeafSystem):
                 scale = math.sqrt(a2 * d) / rho
                 active = (False, nx, ny, dist, d, rho, sign)
             if coast > 0.0:
-                # |q + sigma u|^2 = radius^2 along the coast u = T v_d: the
+                # |q + sigma t|^2 = radius^2 along the coast t = T v_d: the
                 # wall's exit (the larger root) or an obstacle's entry (the
                 # smaller, when the line meets it ahead).
-                ux_, uy_ = coast * vx, coast * vy
-                uu = ux_ * ux_ + uy_ * uy_
-                qu = qx * ux_ + qy * uy_
-                disc = qu * qu - uu * (dist * dist - radius * radius)
-                if uu > 0.0 and disc > 0.0:
-                    root = (-qu - sign * math.sqrt(disc)) / uu
+                tx, ty = coast * vx, coast * vy
+                tt = tx * tx + ty * ty
+                qt = qx * tx + qy * ty
+                disc = qt * qt - tt * (dist * dist - radius * radius)
+                if tt > 0.0 and disc > 0.0:
+                    root = (-qt - sign * math.sqrt(disc)) / tt
                     if 0.0 < root < scale:
                         scale = root
-                        active = (True, qx, qy, ux_, uy_, radius, sign)
+                        active = (True, qx, qy, tx, ty)
         if active is None:
             return e0, e1, e2, f0, f1, f2
         px, py = c * ux - s * uy, s * ux + c * uy
@@ -866,13 +866,13 @@ class NavigationFunctionController(LeafSystem):
         adx = c * f0 - s * f1 - w * vy
         ady = s * f0 + c * f1 + w * vx
         if active[0]:
-            # g = |q + s u|^2 - radius^2 = 0, m = q + s u: s_dot = -(m . p_dot +
-            # s m . u_dot) / (m . u), u_dot = T dv_d/dt.
-            _, qx, qy, ux_, uy_, radius, sign = active
-            mx, my = qx + scale * ux_, qy + scale * uy_
-            scale_dot = -(
-                mx * px + my * py + scale * coast * (mx * adx + my * ady)
-            ) / (mx * ux_ + my * uy_)
+            # g = |q + s t|^2 - radius^2 = 0, m = q + s t: s_dot = -(m . p_dot +
+            # s m . t_dot) / (m . t), t_dot = T dv_d/dt.
+            _, qx, qy, tx, ty = active
+            mx, my = qx + scale * tx, qy + scale * ty
+            scale_dot = -(mx * px + my * py + scale * coast * (mx * adx + my * ady)) / (
+                mx * tx + my * ty
+            )
         else:
             # s = sqrt(2 a d) / rho: s_dot = s (d_dot / (2 d) - rho_dot / rho),
             # d_dot = -n . p_dot, n_dot = -sign (p_dot - n (n . p_dot)) / dist,

@@ -227,7 +227,10 @@ class BankConfig:
         )
         if self.onset_restart_margin is not None:
             check_fields(
-                self, "bank.", ("onset_restart_margin",), "> 0 (or null)",
+                self,
+                "bank.",
+                ("onset_restart_margin",),
+                "> 0 (or null)",
                 lambda v: v > 0,
             )
         if self.lock_onset_margin <= self.decision_margin:
@@ -520,8 +523,8 @@ class HypothesisBank(LeafSystem):
         # A bound below the current limit falls with the speed at the
         # motor's slope (both bounds: d upper / d speed = d lower / d speed).
         at_bound = np.where(delivered == upper, upper, lower)
-        sloped = ~free & (np.abs(at_bound) > 0.0) & (
-            np.abs(at_bound) < motor.current_limit
+        sloped = (
+            ~free & (np.abs(at_bound) > 0.0) & (np.abs(at_bound) < motor.current_limit)
         )
         return (
             delivered,
