@@ -726,12 +726,31 @@ class HypothesisBank(LeafSystem):
         lagging = self._locked_index[L[self._locked_index] < -margin]
         if lagging.size == 0:
             return
-        leader = int(np.argmax(L))
-        X[lagging] = X[leader]
-        X[lagging, EFFECTIVENESS] = 1.0 - self._locked[lagging]
-        P[lagging] = P[leader] * self._free_pairs[lagging]
+        self._restart_from(X, P, int(np.argmax(L)), locked=lagging)
         L[lagging] = -margin
         penalties[lagging] = margin
+
+    def _restart_from(self, X, P, leader, free=(), locked=()):
+        """Restarts the hypotheses `free` (free effectiveness: their faulty
+        wheels' back at the prior) and `locked` (their wheels locked) from
+        the state of hypothesis `leader`."""
+        c = self._config
+        if len(free):
+            X[free] = X[leader]
+            X[free, EFFECTIVENESS] = np.where(
+                self._faulty[free] > 0, c.effectiveness_prior, 1.0
+            )
+            P[free] = P[leader] * self._free_pairs[free]
+            P[free, EFFECTIVENESS, :] = 0.0
+            P[free, :, EFFECTIVENESS] = 0.0
+            diagonal = np.arange(EFFECTIVENESS.start, EFFECTIVENESS.stop)
+            P[free[:, None], diagonal, diagonal] = (
+                self._faulty[free] * c.effectiveness_prior_sigma**2
+            )
+        if len(locked):
+            X[locked] = X[leader]
+            X[locked, EFFECTIVENESS] = 1.0 - self._locked[locked]
+            P[locked] = P[leader] * self._free_pairs[locked]
 
     def _restart_at_onset(self, X, P, L, penalties):
         """A fault's onset suspected (a faulty conclusion leads "no fault"
@@ -746,23 +765,9 @@ class HypothesisBank(LeafSystem):
         estimate near 1 with a small variance that follows the fault only at
         the drift's pace), and a wrong set, less well seen, explained the
         onset's transient best for long enough to be isolated."""
-        c = self._config
         leader = int(np.argmax(L))
         free, locked = self._fault_index, self._locked_index
-        X[free] = X[leader]
-        X[free, EFFECTIVENESS] = np.where(
-            self._faulty[free] > 0, c.effectiveness_prior, 1.0
-        )
-        P[free] = P[leader] * self._free_pairs[free]
-        P[free, EFFECTIVENESS, :] = 0.0
-        P[free, :, EFFECTIVENESS] = 0.0
-        diagonal = np.arange(EFFECTIVENESS.start, EFFECTIVENESS.stop)
-        P[free[:, None], diagonal, diagonal] = (
-            self._faulty[free] * c.effectiveness_prior_sigma**2
-        )
-        X[locked] = X[leader]
-        X[locked, EFFECTIVENESS] = 1.0 - self._locked[locked]
-        P[locked] = P[leader] * self._free_pairs[locked]
+        self._restart_from(X, P, leader, free, locked)
         L[free], L[locked] = L[leader], L[leader]
         penalties[free], penalties[locked] = 0.0, 0.0
 
@@ -775,22 +780,11 @@ class HypothesisBank(LeafSystem):
         were seen healthy for a while holds their effectiveness near 1 with
         a small variance and follows the fault only at the drift's pace,
         while a wrong set, less well seen, leads for a moment."""
-        c = self._config
-        margin = c.lock_onset_margin
+        margin = self._config.lock_onset_margin
         lagging = self._fault_index[L[self._fault_index] < -margin]
         if lagging.size == 0:
             return
-        leader = int(np.argmax(L))
-        faulty = self._faulty[lagging]
-        X[lagging] = X[leader]
-        X[lagging, EFFECTIVENESS] = np.where(faulty > 0, c.effectiveness_prior, 1.0)
-        P[lagging] = P[leader] * self._free_pairs[lagging]
-        P[lagging, EFFECTIVENESS, :] = 0.0
-        P[lagging, :, EFFECTIVENESS] = 0.0
-        diagonal = np.arange(EFFECTIVENESS.start, EFFECTIVENESS.stop)
-        P[lagging[:, None], diagonal, diagonal] = (
-            faulty * c.effectiveness_prior_sigma**2
-        )
+        self._restart_from(X, P, int(np.argmax(L)), free=lagging)
         L[lagging] = -margin
         penalties[lagging] = margin
 
