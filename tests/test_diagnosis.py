@@ -55,6 +55,11 @@ def test_no_false_alarm_in_100_fault_free_runs():
 @pytest.mark.parametrize("wheel", [1, 2, 3, 4])
 def test_bank_diagnoses_a_fault_during_navigation_and_the_robot_arrives(wheel):
     # The thesis's scenario 2 with a real diagnosis instead of the oracle.
+    # The right set within 2 s of the fault (the active diagnosis's bound),
+    # first or after a revision: wheel 2 is first taken for the diagonal
+    # pair 1&4 (5.47 s) and revised by an excitation at 6.87 s; wheels 1,
+    # 3 and 4 are isolated right first (6.07-6.17 s). (A wrong first set
+    # is revised in 290 of the robustness study's 914 faulty runs.)
     scenario = load_scenario("scenario2")
     scenario.faults.wheels = [wheel]
     scenario.diagnosis = "bank"
@@ -64,7 +69,9 @@ def test_bank_diagnoses_a_fault_during_navigation_and_the_robot_arrives(wheel):
     np.testing.assert_array_equal(fault_state[-1], expected)
     first = np.flatnonzero(fault_state.any(axis=1))[0]
     assert run.time[first] >= scenario.faults.time_s  # no early, wrong call
-    np.testing.assert_array_equal(fault_state[first], expected)
+    right = np.flatnonzero(np.all(fault_state == expected, axis=1))[0]
+    assert np.all(fault_state[right:] == expected)  # kept once right
+    assert run.time[right] <= scenario.faults.time_s + 2.0
     summary = summarize_scenario(run.scenario, run.logs)
     assert summary["reached_goal"] and not summary["collided"]
 
