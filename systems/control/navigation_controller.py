@@ -97,8 +97,9 @@ diagonal pair cannot brake along its free direction until it has turned;
 the axle damping alone stops that motion within |v| x 1.8 s). The turn is
 not scaled (it moves the robot's disc nowhere). s > 0 in the free space,
 so it adds no equilibrium, and it multiplies the translation's share of
-the first term of L_dot, as the speed caps do. The diagonal pairs' steering, the locked wheel's constraint
-map and the speed caps act on this u_d exactly as on the thesis's.
+the first term of L_dot, as the speed caps do. The diagonal pairs'
+steering, the locked wheel's constraint map and the speed caps act on this
+u_d exactly as on the thesis's.
 
 The demand is a generalized force on task rows T, C tau = s T M_m a* +
 T B_m(v), allocated either as in the thesis (the least-squares torques,
@@ -245,11 +246,11 @@ class ControllerConfig:
     #: linearly to 0 where |w| reaches saddle_field_m).
     saddle_speed_mps: float = 0.1
     #: Certified law: the approach brake's deceleration [m/s^2]. u_d's
-    #: translation (as one scale s in (0, 1]) is slowed so that its approach speed to
-    #: each obstacle and to the wall is at most sqrt(2 a d), d the clearance:
-    #: the robot can stop before contact, although the field of a large k
-    #: turns away from an obstacle only within a few centimetres of it
-    #: (module docstring). Below the healthy robot's least braking (1.83
+    #: translation (as one scale s in (0, 1]) is slowed so that its approach
+    #: speed to each obstacle and to the wall is at most sqrt(2 a d), d the
+    #: clearance: the robot can stop before contact, although the field of a
+    #: large k turns away from an obstacle only within a few centimetres of
+    #: it (module docstring). Below the healthy robot's least braking (1.83
     #: m/s^2, docs/safety_filter.md); 0 turns the brake off.
     approach_deceleration_mps2: float = 1.0
     #: Certified law: the approach brake's coasting time [s]. u_d's
@@ -843,9 +844,11 @@ class NavigationFunctionController(LeafSystem):
                 continue  # outside the free space: the demand is NaN anyway
             nx, ny = -sign * qx / dist, -sign * qy / dist  # towards it
             rho = nx * vx + ny * vy
-            if a2 > 0.0 and rho > 0.0 and rho * scale > math.sqrt(a2 * d):
-                scale = math.sqrt(a2 * d) / rho
-                active = (False, nx, ny, dist, d, rho, sign)
+            if a2 > 0.0 and rho > 0.0:
+                limit = math.sqrt(a2 * d)
+                if rho * scale > limit:
+                    scale = limit / rho
+                    active = (False, nx, ny, dist, d, rho, sign)
             if coast > 0.0:
                 # |q + sigma t|^2 = radius^2 along the coast t = T v_d: the
                 # wall's exit (the larger root) or an obstacle's entry (the

@@ -539,7 +539,8 @@ class HypothesisBank(LeafSystem):
         per lock group of `_lock_groups`, the projection Pi (g, 3, 3) of the
         free accelerations onto the constraint and the constraint's
         pull-back gain (g, 3, 3):
-        a = Pi M^-1 f - beta M^-1 H_L^T (H_L M^-1 H_L^T)^-1 H_L v.
+        a = Pi M^-1 f - beta M^-1 H_L^T (H_L M^-1 H_L^T)^-1 H_L v,
+        and `delivered_torques` (its three arrays).
         X holds the bank's hypotheses in order, or those of the indices
         `hypotheses` (n) into `BANK_HYPOTHESES`."""
         model = self.model
@@ -549,8 +550,9 @@ class HypothesisBank(LeafSystem):
         M_inv = np.linalg.inv(M)
         damping = v @ self._D.T
         coriolis = model.reduced_bias(v) - damping
+        delivered = self.delivered_torques(X, tau)
         force = (
-            self.delivered_torques(X, tau)[0] @ model.A_m.T
+            delivered[0] @ model.A_m.T
             - delta[:, None] * damping
             - mu[:, None] * coriolis
         )
@@ -566,7 +568,7 @@ class HypothesisBank(LeafSystem):
                 "kij,kj->ki", pull, v[index]
             )
             projections.append((index, projection, pull))
-        return a, M_inv, coriolis, projections
+        return a, M_inv, coriolis, projections, delivered
 
     def _lock_groups_of(self, hypotheses):
         """`_lock_groups` for the stack of hypotheses `hypotheses` (None:
@@ -616,7 +618,7 @@ class HypothesisBank(LeafSystem):
         ux, uy = X[:, 3], X[:, 4]
         v = X[:, VELOCITY]
         mu, delta = X[:, MASS], X[:, DAMPING]
-        a, M_inv, coriolis, projections = self.accelerations(X, tau)
+        a, M_inv, coriolis, projections, delivered = self.accelerations(X, tau)
         J = np.zeros((n, NUM_STATES, NUM_STATES))
         J[:, 0, 2], J[:, 0, 3], J[:, 0, 4] = -s * ux - c * uy, c, -s
         J[:, 1, 2], J[:, 1, 3], J[:, 1, 4] = c * ux - s * uy, s, c
@@ -625,7 +627,7 @@ class HypothesisBank(LeafSystem):
         J[:, VELOCITY, VELOCITY] = -M_inv @ (
             delta[:, None, None] * self._D + mu[:, None, None] * coriolis_jacobian
         )
-        _, by_effectiveness, by_speed = self.delivered_torques(X, tau)
+        _, by_effectiveness, by_speed = delivered
         J[:, VELOCITY, EFFECTIVENESS] = M_inv @ (
             model.A_m[None] * by_effectiveness[:, None, :]
         )
@@ -702,6 +704,13 @@ class HypothesisBank(LeafSystem):
         if believed:
             needed -= c.kind_margin
         return fault_mask(wheels) if lead >= needed else np.zeros(NUM_WHEELS)
+
+    @staticmethod
+    def _fault_lead(groups) -> float:
+        """How far the best faulty conclusion leads "no fault" (`groups`)."""
+        healthy = groups.get((), (-math.inf,))[0]
+        faulty = max((v[0] for g, v in groups.items() if g), default=-math.inf)
+        return faulty - healthy
 
     @staticmethod
     def groups(concluded, L):
@@ -862,13 +871,7 @@ class HypothesisBank(LeafSystem):
             self._restart_lagging_locks(X, P, L, penalties)
             if asked and motion < 0:
                 self._restart_lagging_faults(X, P, L, penalties)
-            store(self._onset_penalties, penalties)
         X[:, 6:] = np.clip(X[:, 6:], _LOWER, _UPPER)
-        store(self._means, X.ravel())
-        store(self._covariances, P.ravel())
-        store(self._likelihoods, L)
-        store(self._torques, np.concatenate([tau_now, previous[:4]]))
-
         concluded = self.conclusions(X)
         groups = self.groups(concluded, L)
         if (
@@ -878,19 +881,20 @@ class HypothesisBank(LeafSystem):
             and status.outcome == PENDING
             and c.onset_restart_margin is not None
         ):
-            healthy_L = groups.get((), (-math.inf,))[0]
-            faulty_L = max((v[0] for g, v in groups.items() if g), default=-math.inf)
-            if status.suspected < 0.5 and faulty_L - healthy_L > c.onset_restart_margin:
+            fault_lead = self._fault_lead(groups)
+            if status.suspected < 0.5 and fault_lead > c.onset_restart_margin:
                 self._restart_at_onset(X, P, L, penalties)
                 status.suspected = 1.0
-                store(self._means, X.ravel())
-                store(self._covariances, P.ravel())
-                store(self._likelihoods, L)
-                store(self._onset_penalties, penalties)
                 concluded = self.conclusions(X)
                 groups = self.groups(concluded, L)
-            elif healthy_L - faulty_L > c.decision_margin:
+            elif -fault_lead > c.decision_margin:
                 status.suspected = 0.0  # no fault after all: watch again
+        if measured:
+            store(self._onset_penalties, penalties)
+        store(self._means, X.ravel())
+        store(self._covariances, P.ravel())
+        store(self._likelihoods, L)
+        store(self._torques, np.concatenate([tau_now, previous[:4]]))
         store(
             self._conclusion_likelihoods,
             [groups.get(h, (-math.inf,))[0] for h in HYPOTHESES],
@@ -898,9 +902,7 @@ class HypothesisBank(LeafSystem):
         ranked = sorted(groups.items(), key=lambda item: -item[1][0])
         (best, (best_L, best_k)) = ranked[0]
         lead = best_L - ranked[1][1][0] if len(ranked) > 1 else math.inf
-        healthy_L = groups.get((), (-math.inf,))[0]
-        faulty_L = max((v[0] for g, v in groups.items() if g), default=-math.inf)
-        if faulty_L - healthy_L > c.decision_margin:
+        if self._fault_lead(groups) > c.decision_margin:
             status.detected = 1.0
         if status.outcome == PENDING:
             sigma = np.sqrt(np.maximum(P[best_k].diagonal()[EFFECTIVENESS], 0.0))
