@@ -421,11 +421,16 @@ def test_the_approach_brake_stops_a_head_on_approach_in_time():
             assert np.hypot(*(poses[-1, :2] - GATE_GOAL[:2])) < 0.02
 
 
-def roll_mode_run(ctrl, pose, duration_s, faulty=()):
+def roll_mode_run(
+    ctrl, pose, duration_s, faulty=(), *, velocity=(0, 0, 0), locked=(), lost=()
+):
     """The reduced roll-mode dynamics under the controller's zero-order-held
-    torques (RK4, 4 steps per period): poses and body velocities per period."""
+    torques (RK4, 4 steps per period), believing `faulty` and `locked`, from
+    the body velocity `velocity`, the wheels `lost` delivering nothing:
+    poses and body velocities per period."""
     dt = ctrl._config.period_s / 4
-    pose, v = np.array(pose, dtype=float), np.zeros(3)
+    pose, v = np.array(pose, dtype=float), np.array(velocity, dtype=float)
+    delivered = np.isin(range(4), lost) == 0
     poses, velocities = [pose.copy()], [v.copy()]
 
     def f(x, tau):
@@ -434,7 +439,7 @@ def roll_mode_run(ctrl, pose, duration_s, faulty=()):
         )
 
     for _ in range(round(duration_s / ctrl._config.period_s)):
-        tau = ctrl.compute_torques(pose, v, faulty)
+        tau = ctrl.compute_torques(pose, v, faulty, None, locked) * delivered
         x = np.concatenate((pose, v))
         for _ in range(4):
             k1 = f(x, tau)
@@ -527,3 +532,136 @@ def test_bad_navigation_is_a_clear_error():
         controller(config=ControllerConfig(saddle_speed_mps=-1.0))
     with pytest.raises(ValueError, match="controller.approach_deceleration_mps2"):
         controller(config=ControllerConfig(approach_deceleration_mps2=-1.0))
+
+
+@pytest.mark.parametrize("faulty, locked", [((0, 1, 2), ()), ((1,), (0,))])
+def test_a_belief_without_two_degrees_of_freedom_brakes_to_rest(rng, faulty, locked):
+    # Nothing is left to navigate with; the wheels believed healthy brake
+    # the body (their generalized force does negative work on the motion)
+    # instead of letting it coast on, and ask nothing of a body at rest.
+    model = MecanumModel(YoubotParameters())
+    ctrl = NavigationFunctionController(model, WORKSPACE, GOAL, ControllerConfig())
+    healthy = np.isin(range(4), faulty + locked) == 0
+    pose = (-1.0, -0.5, 0.4)
+    assert not np.any(ctrl.compute_torques(pose, np.zeros(3), faulty, None, locked))
+    for _ in range(20):
+        v = rng.uniform(-0.5, 0.5, 3)
+        tau = ctrl.compute_torques(pose, v, faulty, None, locked)
+        assert np.all(tau[~healthy] == 0.0)
+        assert v @ (model.A_m @ tau) < 0.0
+
+
+@pytest.mark.parametrize("pair", [(0, 3), (1, 2)])
+def test_a_diagonal_pair_believed_locked_but_lost_comes_to_rest(pair):
+    # Believed locked, the pair leaves one degree of freedom; if it is in
+    # fact lost the robot coasts, and the two wheels left can brake the
+    # motion across their push axis only by turning the axis onto it: they
+    # steer it to rest, at least twice as fast as the axle damping alone
+    # (0.4 m/s -> 0.056 m/s in 3.5 s) would.
+    model = MecanumModel(YoubotParameters())
+    ctrl = NavigationFunctionController(model, WORKSPACE, GOAL, ControllerConfig())
+    healthy = [i for i in range(4) if i not in pair]
+    d = model.A_m[:2, healthy[0]] / np.linalg.norm(model.A_m[:2, healthy[0]])
+    across = 0.4 * np.array((-d[1], d[0], 0.0))  # the pair cannot push along it
+    start = (-1.2, -0.4, 0.3)
+    poses, velocities = roll_mode_run(
+        ctrl, start, 3.5, pair, velocity=across, locked=pair, lost=pair
+    )
+    speeds = np.hypot(velocities[:, 0], velocities[:, 1])
+    _, coasting = roll_mode_run(ctrl, start, 3.5, velocity=across, lost=range(4))
+    assert speeds[-1] < 0.5 * np.hypot(*coasting[-1, :2])
+    nf = ctrl.navigation_function(2)
+    assert all(nf.clearance(q) > 0 for q in poses)
+
+
+@pytest.mark.parametrize("pair", [(0, 3), (1, 2)])
+def test_the_diagonal_pairs_push_keeps_the_coast_barriers(rng, pair):
+    # For each obstacle and the wall, h = d - T max(v_n, 0) (d the clearance,
+    # v_n the approach speed) and the delivered push p (d . M_m v_dot / d .
+    # M_m d for the task rows (d, yaw)) must give dv_n/dt = g p + drift <=
+    # (h / T - v_n) / T, g = n . axis, the drift from the turn and from n's
+    # rotation: computed here from the geometry and the roll-mode
+    # acceleration of the commanded torques. The push is the steering's own
+    # scaled by the largest share in [0, 1] that keeps every row its push
+    # drives closer (g p > 0), or 0.
+    ctrl = certified(ControllerConfig(two_fault_max_speed_mps=1e9), brake=True)
+    unclipped = certified(ControllerConfig(two_fault_max_speed_mps=1e9), brake=True)
+    unclipped._coast_barrier_push = lambda rows, axis, push: push
+    nf = ctrl.navigation_function(2)
+    T = ctrl._config.approach_coast_time_s
+    healthy = [i for i in range(4) if i not in pair]
+    d = MODEL.A_m[:2, healthy[0]] / np.linalg.norm(MODEL.A_m[:2, healthy[0]])
+    m_d = d @ MODEL.M_m[:2, :2] @ d
+    ws, rr = nf.workspace, nf.robot_radius
+    discs = [(np.asarray(ob.center), ob.radius + rr, 1.0) for ob in ws.obstacles]
+    discs.append((np.asarray(ws.center), ws.radius - rr, -1.0))
+
+    def push_of(pose, v, tau):
+        v_dot = MODEL.roll_mode_acceleration(v, tau)
+        return d @ (MODEL.M_m[:2, :2] @ v_dot[:2]) / m_d
+
+    def rows(pose, v):
+        """(g, bound - drift) of each barrier."""
+        v_w, axis, w = J_I(pose[2])[:2, :2] @ v[:2], J_I(pose[2])[:2, :2] @ d, v[2]
+        out = []
+        for center, radius, sign in discs:
+            q = np.asarray(pose[:2]) - center
+            rho = np.linalg.norm(q)
+            n = -sign * q / rho
+            v_n = n @ v_w
+            h = sign * (rho - radius) - T * max(v_n, 0.0)
+            drift = w * (n @ (-v_w[1], v_w[0])) - sign * (v_w @ v_w - v_n**2) / rho
+            out.append((n @ axis, (h / T - v_n) / T - drift))
+        return out
+
+    cut = stopped = 0
+    for pose, v in random_states(rng, nf, n=300):
+        push = push_of(pose, v, ctrl.compute_torques(pose, v, pair))
+        free = push_of(pose, v, unclipped.compute_torques(pose, v, pair))
+        closer = [(g * free, b) for g, b in rows(pose, v) if g * free > 0]
+        # The largest share in [0, 1] with share g p <= b for each, by
+        # bisection (0 if even a tiny share breaks one).
+        share = 1.0
+        if any(gp > b for gp, b in closer):
+            low, high = 0.0, 1.0
+            for _ in range(50):
+                mid = 0.5 * (low + high)
+                kept = all(mid * gp <= b for gp, b in closer)
+                low, high = (mid, high) if kept else (low, mid)
+            share = low
+        assert push == pytest.approx(share * free, rel=1e-6, abs=1e-9)
+        cut += share < 1.0
+        stopped += share < 1e-9
+    assert cut >= 50 and stopped >= 1
+
+
+@pytest.mark.parametrize("barrier", [True, False])
+def test_diagonal_pairs_lost_at_speed_near_an_obstacle_do_not_collide(
+    monkeypatch, barrier
+):
+    # Robustness samples 100 and 321: wheels 1&4 fail 0.45 m from a goal on
+    # the inflated obstacle's edge, the robot at 0.66 m/s (the fault known at
+    # once: the oracle), and wheels 2&3 at 0.69 m/s short of the passage
+    # between the obstacles (the bank diagnosing). Turning the push axis
+    # after the demand, the pair pushed towards the obstacle and both runs
+    # collided (-0.16 m, -0.04 m); with the push cut to the coast barriers
+    # neither does.
+    from diagrams.study.config import load_study
+    from diagrams.study.runner import run_sample
+
+    if not barrier:
+        monkeypatch.setattr(
+            NavigationFunctionController,
+            "_coast_rows",
+            lambda self, pose, v_world, w: [],
+        )
+    study, base = load_study("robustness")
+    collided = []
+    for sample, pair, diagnosis in ((100, "1+4", "oracle"), (321, "2+3", "bank")):
+        study.diagnosis = [diagnosis]
+        row = run_sample(study, base, sample)
+        assert row["status"] == "ok" and row["fault_set"] == pair
+        collided.append(bool(row["collided"]))
+        if barrier:
+            assert row["reached_goal"]
+    assert collided == ([False, False] if barrier else [True, True])

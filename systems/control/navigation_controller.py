@@ -35,7 +35,18 @@ way along it) smoothly onto a with a turn rate within what the wheel-speed
 cap leaves, and pushes along d with the component of a along d. The turn
 fades out within a few centimetres of the goal (`steer_gate_m`), so the
 robot comes to rest there instead of turning after the direction of a
-vanishing demand.
+vanishing demand. The push is clipped to the coast barriers (certified
+law with `approach_coast_time_s` T > 0): for each obstacle and the wall,
+h = d - T max(v_n, 0) (d the clearance, v_n the approach speed towards
+it, the motion the pair may be unable to brake coasting about T v_n) is
+kept by dh/dt >= -h / T, so the steering never pushes the robot's coast
+into an obstacle while it turns after the demand.
+
+A belief that leaves fewer than two degrees of freedom (three faulty
+wheels, or a locked wheel and another faulty one) has nothing to navigate
+with: the wheels believed healthy brake the body to rest (a diagonal pair
+by its steering, with u_d = 0), rather than command nothing and let a
+wrong belief coast the robot on.
 
 A wheel whose rotor is locked (``wheel_locked``) rolls only if the body
 velocity keeps it still, H_i v = 0: two degrees of freedom are left, the
@@ -428,6 +439,30 @@ class _FaultSetup:
     upper: np.ndarray
 
 
+@dataclasses.dataclass(frozen=True)
+class _RestSetup:
+    """A belief that leaves fewer than two degrees of freedom (three faulty
+    wheels, or a locked wheel and another faulty one): nothing to navigate
+    with, and the wheels believed healthy brake the body to rest, the
+    velocity loop M_m v_dot = -K M_m v on their least-squares torques. Zero
+    torque would let the robot coast on, into whatever lies ahead, when the
+    belief is wrong (a lost pair believed locked); if it is right the
+    locked wheels hold the body nearly still and the brake asks little."""
+
+    #: (4 x 3): the believed-healthy wheels' commands per generalized force
+    #: (least squares of their columns of A_m scaled by e, in the metric of
+    #: M_m^-1; 0 elsewhere).
+    allocation: np.ndarray
+    #: The velocity loop's gain K [1/s].
+    gain: float
+    #: When the wheels left are a diagonal pair (the other two believed
+    #: locked): the setup of that pair with the others lost, whose
+    #: hovercraft steering brakes to rest instead (`_stop_acceleration`):
+    #: the pair cannot brake the motion across its push axis without
+    #: turning the axis onto it.
+    steer: "_FaultSetup | None" = None
+
+
 def navigation_functions(
     workspace: Workspace,
     goal,
@@ -686,9 +721,9 @@ class NavigationFunctionController(LeafSystem):
             np.asarray(velocity, dtype=float),
         )
 
-    def _setup(self, faulty, effectiveness, locked) -> _FaultSetup | None:
-        """The fault setup of a belief (cached), or None when fewer than two
-        degrees of freedom are left."""
+    def _setup(self, faulty, effectiveness, locked) -> _FaultSetup | _RestSetup:
+        """The fault setup of a belief (cached): a _RestSetup when fewer
+        than two degrees of freedom are left."""
         key = (
             tuple(faulty),
             None if effectiveness is None else tuple(effectiveness),
@@ -698,12 +733,13 @@ class NavigationFunctionController(LeafSystem):
             self._setups[key] = self._fault_setup(faulty, effectiveness, locked)
         return self._setups[key]
 
-    def _law(self, setup: _FaultSetup | None, pose, velocity) -> np.ndarray:
+    def _law(self, setup: _FaultSetup | _RestSetup, pose, velocity) -> np.ndarray:
         """(4.12)-(4.16) for one fault setup; on Python floats where the
         numbers are few (each numpy call costs about a microsecond)."""
-        if setup is None:
-            # Fewer than two degrees of freedom left: nothing to control.
-            return np.zeros(4)
+        if type(setup) is _RestSetup:
+            if setup.steer is not None:
+                return self._stop(setup.steer, pose, velocity)
+            return self._rest_torques(setup, velocity)
         gains = setup.gains
         c, s = math.cos(pose[2]), math.sin(pose[2])
         ux, uy, w = velocity.tolist()
@@ -760,15 +796,34 @@ class NavigationFunctionController(LeafSystem):
         if not math.isfinite(demand.sum()):
             # Outside the free space (a collision) phi is undefined: brake
             # to rest with the velocity loop rather than coast on.
-            a0, a1, a2 = self._stop_acceleration(setup, pose, velocity).tolist()
-            demand = setup.demand_map @ np.array(
-                (a0, a1, a2, ux, uy, w, w * uy, w * ux)
-            )
+            return self._stop(setup, pose, velocity)
+        return self._allocate(setup, demand, pose, velocity, ux, uy, w)
+
+    def _stop(self, setup: _FaultSetup, pose, velocity) -> np.ndarray:
+        """The commands of `_stop_acceleration`."""
+        a0, a1, a2 = self._stop_acceleration(setup, pose, velocity).tolist()
+        ux, uy, w = velocity.tolist()
+        demand = setup.demand_map @ np.array((a0, a1, a2, ux, uy, w, w * uy, w * ux))
+        return self._allocate(setup, demand, pose, velocity, ux, uy, w)
+
+    def _allocate(self, setup: _FaultSetup, demand, pose, velocity, ux, uy, w):
+        """The commands of a demand (d1 = T M_m accel, d0 = T B_m(V))."""
         k = setup.T.shape[0]
         d1, d0 = demand[:k], demand[k:]
         if self._allocator is None:
             return self._thesis_allocation(setup.C, d1 + d0, setup.healthy, setup.e)
         return self._traction_allocation(setup, d1, d0, pose, velocity, ux, uy, w)
+
+    def _rest_torques(self, setup: _RestSetup, velocity) -> np.ndarray:
+        """The commands that brake the body to rest with the wheels of a
+        `_RestSetup`, scaled as a whole to the torque limit."""
+        model = self._model
+        force = model.M_m @ (-setup.gain * velocity) + model.reduced_bias(velocity)
+        tau = setup.allocation @ force
+        largest = np.abs(tau).max()
+        if largest > self._limit:
+            tau *= self._limit / largest
+        return tau
 
     def _stop_acceleration(self, setup: _FaultSetup, pose, velocity) -> np.ndarray:
         """The body acceleration of a velocity loop to rest (u_d = 0) in the
@@ -922,9 +977,9 @@ class NavigationFunctionController(LeafSystem):
             speed = -speed
         return speed * vx / norm, speed * vy / norm
 
-    def _fault_setup(self, faulty, effectiveness, locked) -> _FaultSetup | None:
-        """The _FaultSetup of a belief, or None when fewer than two degrees
-        of freedom are left."""
+    def _fault_setup(self, faulty, effectiveness, locked) -> _FaultSetup | _RestSetup:
+        """The _FaultSetup of a belief, or its _RestSetup when fewer than two
+        degrees of freedom are left."""
         e = np.ones(4) if effectiveness is None else np.clip(effectiveness, 0.0, 1.0)
         locked = tuple(sorted(set(locked)))
         faulty = set(faulty) | set(locked)
@@ -933,10 +988,23 @@ class NavigationFunctionController(LeafSystem):
         e = e.copy()
         e[list(faulty)] = 0.0
         n_faults = len(faulty)
-        if n_faults > 2 or (locked and n_faults > 1):
-            return None
-        bits = lock_bits([1.0 if i in locked else 0.0 for i in range(4)])
         healthy = [i for i in range(4) if i not in faulty]
+        if n_faults > 2 or (locked and n_faults > 1):
+            # Least squares in the metric of M_m^-1 (M_m = L L^T): the
+            # brake's force -K M_m v then does the work -K |A_h^T v|^2_G <= 0
+            # on the motion whatever wheels are left.
+            allocation = np.zeros((4, 3))
+            if healthy:
+                L_inv = np.linalg.inv(np.linalg.cholesky(self._model.M_m))
+                allocation[healthy] = (
+                    np.linalg.pinv(L_inv @ (self._model.A_m[:, healthy] * e[healthy]))
+                    @ L_inv
+                )
+            steer = None
+            if len(healthy) == 2 and self._is_diagonal(healthy):
+                steer = self._fault_setup(faulty, effectiveness, ())
+            return _RestSetup(allocation=allocation, gain=self._gains[2].K, steer=steer)
+        bits = lock_bits([1.0 if i in locked else 0.0 for i in range(4)])
         inverse_e = np.zeros(4)
         inverse_e[healthy] = 1.0 / e[healthy]
         schedule = 2 if locked else n_faults
@@ -1176,4 +1244,53 @@ class NavigationFunctionController(LeafSystem):
         # v_dot = R^T a_world - w x v.
         a_body = R.T @ a_world - w * np.array([-velocity[1], velocity[0]])
         push = float(d @ a_body)
+        rows = self._coast_rows(pose, v_world, w)
+        if rows:
+            push = self._coast_barrier_push(rows, thrust_axis, push)
         return np.array([push * d[0], push * d[1], alpha])
+
+    def _coast_rows(self, pose, v_world, w) -> list:
+        """The coast barriers of a diagonal pair (certified law with
+        `approach_coast_time_s` T > 0; none outside the free space, where
+        the stop acts): for each obstacle and the wall, with d its
+        clearance, n its unit world direction, v_n = n . v the approach
+        speed, h = d - T max(v_n, 0) (the motion along n that the pair may
+        be unable to brake coasts about T v_n) and dh/dt >= -h / T, the row
+        n . a <= (h / T - v_n) / T - n . (w x v) - dn/dt . v on the world
+        acceleration a of the push (dn/dt . v = -|v_t|^2 / rho for an
+        obstacle, + for the wall): (nx, ny, bound) each."""
+        T = self._config.approach_coast_time_s
+        if not self._brake_geometry or T <= 0.0:
+            return []
+        x, y = float(pose[0]), float(pose[1])
+        vx, vy = float(v_world[0]), float(v_world[1])
+        rows = []
+        for cx, cy, radius, sign in self._brake_geometry:
+            qx, qy = x - cx, y - cy
+            dist = math.hypot(qx, qy)
+            clearance = sign * (dist - radius)
+            if not clearance > 0.0:
+                return []
+            nx, ny = -sign * qx / dist, -sign * qy / dist  # towards it
+            v_n = nx * vx + ny * vy
+            h = clearance - T * max(v_n, 0.0)
+            tangential2 = vx * vx + vy * vy - v_n * v_n
+            drift = w * (nx * -vy + ny * vx) - sign * tangential2 / dist
+            rows.append((nx, ny, (h / T - v_n) / T - drift))
+        return rows
+
+    def _coast_barrier_push(self, rows, axis, push) -> float:
+        """The diagonal pair's push (body acceleration along its axis, the
+        world direction `axis`) scaled by the largest share in [0, 1] that
+        keeps each coast barrier row (`_coast_rows`) it drives closer; 0
+        where no share keeps one. The push is only ever cut, never grown or
+        reversed: a push along the axis to keep one row also moves the
+        robot along the wall or past the obstacle, and would feed the next
+        sample's drift."""
+        px, py = push * float(axis[0]), push * float(axis[1])
+        share = 1.0
+        for nx, ny, bound in rows:
+            towards = nx * px + ny * py
+            if towards > 0.0 and share * towards > bound:
+                share = max(bound, 0.0) / towards
+        return share * push
