@@ -819,7 +819,11 @@ class NavigationFunctionController(LeafSystem):
         `_RestSetup`, scaled as a whole to the torque limit."""
         model = self._model
         force = model.M_m @ (-setup.gain * velocity) + model.reduced_bias(velocity)
-        tau = setup.allocation @ force
+        return self._scaled_to_limit(setup.allocation @ force)
+
+    def _scaled_to_limit(self, tau) -> np.ndarray:
+        """`tau` scaled as a whole (in place) so that no wheel exceeds the
+        torque limit."""
         largest = np.abs(tau).max()
         if largest > self._limit:
             tau *= self._limit / largest
@@ -1138,10 +1142,7 @@ class NavigationFunctionController(LeafSystem):
         columns scaled by e), scaled as a whole to the torque limit."""
         tau = np.zeros(4)
         tau[healthy] = np.linalg.pinv(C[:, healthy] * e[healthy]) @ rhs
-        largest = np.abs(tau).max()
-        if largest > self._limit:
-            tau *= self._limit / largest
-        return tau
+        return self._scaled_to_limit(tau)
 
     def _traction_allocation(
         self, setup: _FaultSetup, d1, d0, pose, velocity, ux, uy, w
@@ -1279,7 +1280,8 @@ class NavigationFunctionController(LeafSystem):
             rows.append((nx, ny, (h / T - v_n) / T - drift))
         return rows
 
-    def _coast_barrier_push(self, rows, axis, push) -> float:
+    @staticmethod
+    def _coast_barrier_push(rows, axis, push) -> float:
         """The diagonal pair's push (body acceleration along its axis, the
         world direction `axis`) scaled by the largest share in [0, 1] that
         keeps each coast barrier row (`_coast_rows`) it drives closer; 0
