@@ -30,6 +30,7 @@ from diagrams.scenario import (
 )
 from systems.control.excitation import ExcitationLaw
 from systems.control.navigation_controller import NavigationFunctionController
+from systems.diagnosis.command_integral import CommandIntegral
 from systems.diagnosis.excitation_planner import ExcitationPlanner
 from systems.diagnosis.hypothesis_bank import BankConfig, HypothesisBank
 from systems.diagnosis.oracle import FaultOracle
@@ -333,18 +334,33 @@ def add_hypothesis_bank(
     config: BankConfig | None = None,
     motion_index: OutputPort | None = None,
     wheel_speeds: OutputPort | None = None,
+    command_period_s: float | None = None,
+    command_lag_s: float = 0.0,
 ) -> HypothesisBank:
     """The hypothesis bank on `measurement` (with its noise) and the
     commanded `torque_command` (before any fault); `motion_index` (a
     diagnostic motion controller's) makes it decide at each motion's
     decision point and ask for a further motion; `wheel_speeds` (the wheel
-    encoders) give its filters the start velocity (unconnected: rest)."""
+    encoders) give its filters the start velocity (unconnected: rest);
+    `command_period_s` (the period of a zero-order-hold `torque_command`,
+    the navigation controller's) gives it the command's running integral
+    through the actuators' lag `command_lag_s` (a `CommandIntegral` named
+    "torque_integral"), so that its filters step under the mean torque
+    applied between two pose samples."""
     bank = builder.AddNamedSystem(
         "hypothesis_bank",
         HypothesisBank(model, measurement.period_s, measurement.bank_config(config)),
     )
     measurement.connect_to(builder, bank)
     builder.Connect(torque_command, bank.GetInputPort("torque_command"))
+    if command_period_s is not None:
+        integral = builder.AddNamedSystem(
+            "torque_integral", CommandIntegral(4, command_period_s, command_lag_s)
+        )
+        builder.Connect(torque_command, integral.get_input_port())
+        builder.Connect(
+            integral.get_output_port(), bank.GetInputPort("torque_integral")
+        )
     if motion_index is not None:
         builder.Connect(motion_index, bank.GetInputPort("motion_index"))
     if wheel_speeds is not None:

@@ -160,6 +160,8 @@ def make_closed_loop(
                 builder, add_state_selector(builder, plant, "pose"), camera=camera
             ),
             controller.GetOutputPort("torque_command"),
+            command_period_s=controller.period_s,
+            command_lag_s=scenario.actuator_time_constant_s,
         )
         planner = add_excitation_planner(builder, scenario, source, controller)
         # The controller keeps using an isolated wheel the bank estimates

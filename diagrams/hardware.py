@@ -192,7 +192,14 @@ def make_drive_loop(
             period,
             (max(noise.position_sigma_m, 1e-4), max(noise.heading_sigma_rad, 1e-4)),
         )
-        source = add_hypothesis_bank(builder, model, measurement, torque)
+        source = add_hypothesis_bank(
+            builder,
+            model,
+            measurement,
+            torque,
+            command_period_s=controller.period_s,
+            command_lag_s=scenario.actuator_time_constant_s,
+        )
         planner = add_excitation_planner(builder, scenario, source, controller)
         beliefs = {
             "fault_state": "unusable_wheels",

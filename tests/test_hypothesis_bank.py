@@ -337,8 +337,8 @@ def test_a_single_fault_does_not_grow_into_a_pair_at_its_onset():
 
 @pytest.mark.parametrize("restart", [True, False])
 def test_a_pair_lost_at_speed_is_isolated_right_first(monkeypatch, restart):
-    # Robustness samples 3 and 44: wheels 1&3 and 1&4 fail at 0.43 s and
-    # 0.6 s, the robot at 0.8 m/s. Restarted at the suspected onset, every
+    # Robustness samples 3 and 458: wheels 1&3 and 1&4 fail at 0.43 s and
+    # 0.82 s, the robot at 0.8 and 0.6 m/s. Restarted at the suspected onset, every
     # fault hypothesis races from there and the pair is the first set
     # isolated. Without the restart the hypotheses holding 1 and 3 (or 4)
     # had seen them healthy for the whole run and lagged: another set led
@@ -357,7 +357,7 @@ def test_a_pair_lost_at_speed_is_isolated_right_first(monkeypatch, restart):
         )
     study, base = load_study("robustness")
     right_first = []
-    for sample, pair in ((3, "1,3"), (44, "1,4")):
+    for sample, pair in ((3, "1,3"), (458, "1,4")):
         row = run_sample(study, base, sample)
         assert row["status"] == "ok" and row["fault_set"] == pair.replace(",", "+")
         right_first.append(
@@ -365,7 +365,7 @@ def test_a_pair_lost_at_speed_is_isolated_right_first(monkeypatch, restart):
             and row["diagnosis.final_isolation_time_s"]
             == row["diagnosis.isolation_time_s"]
         )
-    # (Without it, sample 3 ended believing 2&3, sample 44 was revised.)
+    # (Without it, sample 3 ended believing 2&3, sample 458 was revised.)
     assert right_first == ([True, True] if restart else [False, False])
 
 
@@ -424,3 +424,44 @@ def test_with_excitations_the_pair_is_isolated_on_the_evidence_of_one():
     changes = _growth_of_a_diagonal_pair(excitation=True)
     assert changes[-1][1] == (2, 3)
     assert all(pair == (2, 3) for _, pair in changes[1:]) or len(changes) <= 3
+
+
+def test_a_restarted_hypothesis_keeps_its_own_model_error_estimates():
+    # Robustness sample 458 before the fix: within half a second of the pair
+    # 1&4 failing at 0.6 m/s, "no fault" explained the missing torque by a
+    # robot 1.6 times as heavy and undamped; the fault hypotheses restarted
+    # from it inherited that (to 0.5 % of spread) and made up for the weight
+    # with wheels 1 and 4 at 30 % effectiveness, which the controller then
+    # drove. A restart takes the leader's motion only.
+    bank = HypothesisBank(MODEL, 1.0 / 30.0, BankConfig())
+    rng = np.random.default_rng(5)
+    X, P = bank._initial(np.array([0.3, -0.2, 0.4]), np.array([0.5, 0.1, 0.2]))
+    n = len(BANK_HYPOTHESES)
+    X[:, 10] = rng.uniform(0.9, 1.1, n)
+    X[:, 11] = rng.uniform(0.5, 1.5, n)
+    for k in range(n):
+        A = rng.normal(size=(NUM_STATES, NUM_STATES)) * bank._free[k]
+        P[k] = A @ A.T * 1e-3
+    leader = 0
+    X[leader, 10:], X[leader, 3:6] = (1.6, 0.0), (0.7, -0.1, 0.3)
+    before_X, before_P = X.copy(), P.copy()
+    free = np.array([7, 8])  # 1&4 and 2&3 lost
+    locked = np.array([17])  # 1&4 locked
+    bank._restart_from(X, P, leader, free=free, locked=locked)
+    restarted = np.concatenate([free, locked])
+    np.testing.assert_array_equal(X[restarted, :6], np.tile(X[leader, :6], (3, 1)))
+    np.testing.assert_array_equal(X[restarted, 10:], before_X[restarted, 10:])
+    np.testing.assert_array_equal(P[restarted, 10:, 10:], before_P[restarted, 10:, 10:])
+    np.testing.assert_array_equal(
+        P[restarted, :6, :6], np.tile(P[leader, :6, :6], (3, 1, 1))
+    )
+    assert not P[restarted, 10:, :10].any() and not P[restarted, :10, 10:].any()
+    # Free effectiveness back at the prior, locked wheels locked, the others
+    # untouched; every covariance still symmetric positive semi-definite.
+    np.testing.assert_array_equal(X[7, 6:10], [0.5, 1.0, 1.0, 0.5])
+    np.testing.assert_array_equal(X[17, 6:10], [0.0, 1.0, 1.0, 0.0])
+    others = np.setdiff1d(np.arange(n), restarted)
+    np.testing.assert_array_equal(X[others], before_X[others])
+    for k in restarted:
+        np.testing.assert_allclose(P[k], P[k].T)
+        assert np.linalg.eigvalsh(P[k]).min() > -1e-15

@@ -658,6 +658,12 @@ class NavigationFunctionController(LeafSystem):
         return self._wheel_speed_cap
 
     @property
+    def period_s(self) -> float:
+        """The period of its updates: ``torque_command`` is held between
+        them [s]."""
+        return self._config.period_s
+
+    @property
     def excitation_law(self) -> ExcitationLaw | None:
         """The law of the diagnostic excitations it drives (None: it takes
         none)."""

@@ -28,7 +28,11 @@ also stands in for the short slide of a wheel that seizes while the robot
 moves). A locked hypothesis frees no effectiveness: it is as cheap as "no
 fault" and beats a free effectiveness when the robot is held. A rotor may
 seize at any time: a locked hypothesis that lags the leader by more than
-`lock_onset_margin` restarts from the leader's state at that lag.
+`lock_onset_margin` restarts from the leader's motion (pose and velocity)
+at that lag, keeping its own estimates of the model error (mass and
+damping scale: the leader's explain the data under its hypothesis, and a
+leader that has not seen a fault yet explains a lost wheel by a heavier
+robot).
 
 A hypothesis concludes the set of its wheels whose estimated effectiveness
 is below `faulty_below` (a hypothesis whose wheels all look healthy
@@ -279,6 +283,7 @@ class HypothesisBank(LeafSystem):
         input_ports:
         - measured_pose
         - torque_command
+        - torque_integral (optional)
         - motion_index (optional)
         - valid (optional)
         - measured_wheel_speeds (optional)
@@ -299,6 +304,10 @@ class HypothesisBank(LeafSystem):
 
     - ``torque_command`` (4): what the controller asks of the wheels
       (before any fault).
+    - ``torque_integral`` (4, optional): its running integral
+      (`systems.diagnosis.command_integral.CommandIntegral`); connected,
+      the filters step under the exact mean command between two pose
+      samples instead of the mean of the two commands read.
     - ``valid`` (1, optional): 0 when the pose measurement is stale (the
       camera lost the marker): the filters then only predict.
     - ``measured_wheel_speeds`` (4, optional): the wheel encoders, read
@@ -414,6 +423,7 @@ class HypothesisBank(LeafSystem):
         self._wheel_rates = model.H / model.params.wheel_radius_m
         self._pose = self.DeclareVectorInputPort("measured_pose", 3)
         self._tau = self.DeclareVectorInputPort("torque_command", 4)
+        self._tau_integral = self.DeclareVectorInputPort("torque_integral", 4)
         self._motion = self.DeclareVectorInputPort("motion_index", 1)
         self._valid = self.DeclareVectorInputPort("valid", 1)
         self._wheel_speeds = self.DeclareVectorInputPort("measured_wheel_speeds", 4)
@@ -742,14 +752,30 @@ class HypothesisBank(LeafSystem):
     def _restart_from(self, X, P, leader, free=(), locked=()):
         """Restarts the hypotheses `free` (free effectiveness: their faulty
         wheels' back at the prior) and `locked` (their wheels locked) from
-        the state of hypothesis `leader`."""
+        the motion of hypothesis `leader`: its pose and velocity with their
+        covariance. Each keeps its own model-error estimates (mass and
+        damping scale, uncorrelated with the rest): the leader's are its
+        explanation of the data, and a leader that has not yet seen the
+        fault (no fault, or the wrong set) explains a lost wheel's missing
+        torque by a heavier, undamped robot (mass 1.6, damping 0 within a
+        second of a pair lost at speed), which a restarted set would then
+        carry with it and make up for with effectiveness its lost wheels do
+        not have."""
         c = self._config
+        restarted = np.concatenate([np.asarray(free, int), np.asarray(locked, int)])
+        if restarted.size == 0:
+            return
+        own_mean, own_covariance = X[restarted, MASS:], P[restarted, MASS:, MASS:]
+        X[restarted] = X[leader]
+        X[restarted, MASS:] = own_mean
+        P[restarted] = P[leader] * self._free_pairs[restarted]
+        P[restarted, MASS:, :] = 0.0
+        P[restarted, :, MASS:] = 0.0
+        P[restarted, MASS:, MASS:] = own_covariance
         if len(free):
-            X[free] = X[leader]
             X[free, EFFECTIVENESS] = np.where(
                 self._faulty[free] > 0, c.effectiveness_prior, 1.0
             )
-            P[free] = P[leader] * self._free_pairs[free]
             P[free, EFFECTIVENESS, :] = 0.0
             P[free, :, EFFECTIVENESS] = 0.0
             diagonal = np.arange(EFFECTIVENESS.start, EFFECTIVENESS.stop)
@@ -757,9 +783,7 @@ class HypothesisBank(LeafSystem):
                 self._faulty[free] * c.effectiveness_prior_sigma**2
             )
         if len(locked):
-            X[locked] = X[leader]
             X[locked, EFFECTIVENESS] = 1.0 - self._locked[locked]
-            P[locked] = P[leader] * self._free_pairs[locked]
 
     def _restart_at_onset(self, X, P, L, penalties):
         """A fault's onset suspected (a faulty conclusion leads "no fault"
@@ -821,7 +845,10 @@ class HypothesisBank(LeafSystem):
             active, final = (self._excitation.Eval(context) > 0.5).tolist()
             ended = status.excitation_active > 0.5 and not active
             status.excitation_active = float(active)
-        tau_now = self._tau.Eval(context)
+        # With the command's running integral, the torques read are
+        # integrals (their differences over a period are the exact means).
+        integrated = self._tau_integral.HasValue(context)
+        tau_now = (self._tau_integral if integrated else self._tau).Eval(context)
         if not status.initialized:
             velocity = (
                 self.model.body_velocity_from_wheel_speeds(
@@ -843,9 +870,14 @@ class HypothesisBank(LeafSystem):
         penalties = group(self._onset_penalties)
         # The pose read now was measured one period ago, as was the one
         # before it: the filters step between those two instants, under the
-        # torque commanded then (the mean of the last two torques read).
+        # torque commanded then (the difference of the last two integrals
+        # read over the period; without them, the mean of the last two
+        # torques read).
         previous = group(self._torques)
-        tau = 0.5 * (previous[:4] + previous[4:])
+        if integrated:
+            tau = (previous[:4] - previous[4:]) / self._period
+        else:
+            tau = 0.5 * (previous[:4] + previous[4:])
         X, P = self._predict(X, P, tau)
         measured = (
             not self._valid.HasValue(context) or self._valid.Eval(context)[0] > 0.5
