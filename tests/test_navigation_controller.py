@@ -639,13 +639,14 @@ def test_the_diagonal_pairs_push_keeps_the_coast_barriers(rng, pair):
 def test_diagonal_pairs_lost_at_speed_near_an_obstacle_do_not_collide(
     monkeypatch, barrier
 ):
-    # Robustness samples 100 and 321: wheels 1&4 fail 0.45 m from a goal on
+    # Robustness samples 100 and 413: wheels 1&4 fail 0.45 m from a goal on
     # the inflated obstacle's edge, the robot at 0.66 m/s (the fault known at
-    # once: the oracle), and wheels 2&3 at 0.69 m/s short of the passage
-    # between the obstacles (the bank diagnosing). Turning the push axis
-    # after the demand, the pair pushed towards the obstacle and both runs
-    # collided (-0.16 m, -0.04 m); with the push cut to the coast barriers
-    # neither does.
+    # once: the oracle), and wheels 1&4 of sample 413 (the bank diagnosing).
+    # Turning the push axis after the demand, the pair pushed towards the
+    # obstacle and both runs collided (-0.16 m, -0.04 m); with the push cut
+    # to the coast barriers neither does (sample 413 passes 5 mm clear).
+    # (Sample 321, the bank's case until its filters stepped under the
+    # torque applied, no longer needs the barriers.)
     from diagrams.study.config import load_study
     from diagrams.study.runner import run_sample
 
@@ -657,7 +658,7 @@ def test_diagonal_pairs_lost_at_speed_near_an_obstacle_do_not_collide(
         )
     study, base = load_study("robustness")
     collided = []
-    for sample, pair, diagnosis in ((100, "1+4", "oracle"), (321, "2+3", "bank")):
+    for sample, pair, diagnosis in ((100, "1+4", "oracle"), (413, "1+4", "bank")):
         study.diagnosis = [diagnosis]
         row = run_sample(study, base, sample)
         assert row["status"] == "ok" and row["fault_set"] == pair
