@@ -304,10 +304,11 @@ class HypothesisBank(LeafSystem):
 
     - ``torque_command`` (4): what the controller asks of the wheels
       (before any fault).
-    - ``torque_integral`` (4, optional): its running integral
-      (`systems.diagnosis.command_integral.CommandIntegral`); connected,
-      the filters step under the exact mean command between two pose
-      samples instead of the mean of the two commands read.
+    - ``torque_integral`` (4, optional): its running integral through the
+      actuators' lag (`systems.diagnosis.command_integral.CommandIntegral`);
+      connected, the filters step under the mean torque applied between two
+      pose samples instead of the mean of the two commands read (and
+      ``torque_command`` is not read).
     - ``valid`` (1, optional): 0 when the pose measurement is stale (the
       camera lost the marker): the filters then only predict.
     - ``measured_wheel_speeds`` (4, optional): the wheel encoders, read
