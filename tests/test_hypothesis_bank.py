@@ -337,8 +337,8 @@ def test_a_single_fault_does_not_grow_into_a_pair_at_its_onset():
 
 @pytest.mark.parametrize("restart", [True, False])
 def test_a_pair_lost_at_speed_is_isolated_right_first(monkeypatch, restart):
-    # Robustness samples 3 and 458: wheels 1&3 and 1&4 fail at 0.43 s and
-    # 0.82 s, the robot at 0.8 and 0.6 m/s. Restarted at the suspected onset, every
+    # Robustness samples 3 and 369: wheels 1&3 and 1&4 fail early in the
+    # motion, the robot at speed. Restarted at the suspected onset, every
     # fault hypothesis races from there and the pair is the first set
     # isolated. Without the restart the hypotheses holding 1 and 3 (or 4)
     # had seen them healthy for the whole run and lagged: another set led
@@ -357,7 +357,7 @@ def test_a_pair_lost_at_speed_is_isolated_right_first(monkeypatch, restart):
         )
     study, base = load_study("robustness")
     right_first = []
-    for sample, pair in ((3, "1,3"), (458, "1,4")):
+    for sample, pair in ((3, "1,3"), (369, "1,4")):
         row = run_sample(study, base, sample)
         assert row["status"] == "ok" and row["fault_set"] == pair.replace(",", "+")
         right_first.append(
@@ -365,7 +365,7 @@ def test_a_pair_lost_at_speed_is_isolated_right_first(monkeypatch, restart):
             and row["diagnosis.final_isolation_time_s"]
             == row["diagnosis.isolation_time_s"]
         )
-    # (Without it, sample 3 ended believing 2&3, sample 458 was revised.)
+    # (Without it, sample 3 ended believing 2&3, sample 369 was revised.)
     assert right_first == ([True, True] if restart else [False, False])
 
 

@@ -639,14 +639,14 @@ def test_the_diagonal_pairs_push_keeps_the_coast_barriers(rng, pair):
 def test_diagonal_pairs_lost_at_speed_near_an_obstacle_do_not_collide(
     monkeypatch, barrier
 ):
-    # Robustness samples 100 and 413: wheels 1&4 fail 0.45 m from a goal on
-    # the inflated obstacle's edge, the robot at 0.66 m/s (the fault known at
-    # once: the oracle), and wheels 1&4 of sample 413 (the bank diagnosing).
-    # Turning the push axis after the demand, the pair pushed towards the
-    # obstacle and both runs collided (-0.16 m, -0.04 m); with the push cut
-    # to the coast barriers neither does (sample 413 passes 5 mm clear).
-    # (Sample 321, the bank's case until its filters stepped under the
-    # torque applied, no longer needs the barriers.)
+    # Robustness sample 100: wheels 1&4 fail 0.45 m from a goal on the
+    # inflated obstacle's edge, the robot at 0.66 m/s (the fault known at
+    # once: the oracle). Turning the push axis after the demand, the pair
+    # pushed towards the obstacle and collided (-0.16 m); with the push cut
+    # to the coast barriers it arrives. (Sample 413, the bank's case, no
+    # longer needs the barriers since the coast bound covers the axle
+    # damping's whole coast, 1.8 s; nor do the seven closest diagonal-pair
+    # runs of the study.)
     from diagrams.study.config import load_study
     from diagrams.study.runner import run_sample
 
@@ -657,12 +657,122 @@ def test_diagonal_pairs_lost_at_speed_near_an_obstacle_do_not_collide(
             lambda self, pose, v_world, w: [],
         )
     study, base = load_study("robustness")
-    collided = []
-    for sample, pair, diagnosis in ((100, "1+4", "oracle"), (413, "1+4", "bank")):
-        study.diagnosis = [diagnosis]
-        row = run_sample(study, base, sample)
-        assert row["status"] == "ok" and row["fault_set"] == pair
-        collided.append(bool(row["collided"]))
-        if barrier:
-            assert row["reached_goal"]
-    assert collided == ([False, False] if barrier else [True, True])
+    study.diagnosis = ["oracle"]
+    row = run_sample(study, base, 100)
+    assert row["status"] == "ok" and row["fault_set"] == "1+4"
+    assert bool(row["collided"]) is not barrier
+    if barrier:
+        assert row["reached_goal"]
+
+
+def test_pivoting_about_a_locked_wheel_keeps_the_far_wheel_within_its_cap():
+    # Wheel 2 locks at 6.7 s (the oracle knows at once) on a run of the
+    # five-obstacle world: the robot then pivots about it towards the goal.
+    # With u_d held at the wheel-speed cap the law's descent -J_I^T grad phi
+    # (about 3 m/s^2 near the goal) outran the velocity loop and spun the
+    # far wheel (3) to 32 rad/s, beyond the motor's no-load speed. The
+    # descent is cut at the wheel-speed barrier: every wheel stays within a
+    # few per cent of the cap, and the robot arrives.
+    from diagrams.closed_loop import simulate_scenario
+    from diagrams.scenario import (
+        ObstacleConfig,
+        WheelFaultConfig,
+        load_scenario,
+    )
+
+    scenario = load_scenario("scenario1")
+    scenario.start = [1.861, 0.421, -1.912]
+    scenario.goal = [-0.193, -1.361, -3.052]
+    scenario.control_heading = False
+    scenario.workspace.obstacles = [
+        ObstacleConfig(center=c, radius=r)
+        for c, r in (
+            ([0.5, 0.5], 0.12),
+            ([-0.5, -0.5], 0.12),
+            ([0.6, -0.8], 0.3),
+            ([-0.9, 1.0], 0.2),
+            ([1.5, 0.0], 0.1),
+        )
+    ]
+    scenario.faults.wheels = [2]
+    scenario.faults.kinds = [WheelFaultConfig(wheel=2, kind="locked")]
+    scenario.faults.time_s = 6.715
+    scenario.diagnosis = "oracle"
+    scenario.duration_s = 20.0
+    scenario.stop_at_rest_s = 1.0
+    run = simulate_scenario(scenario.validate())
+    speeds = np.abs(run.logs["wheel_speeds"])
+    config = scenario.controller_config()
+    cap = config.max_wheel_speed_fraction * scenario.robot.motor_no_load_speed_radps
+    assert speeds.max() <= 1.05 * cap
+    assert speeds[:, 1][run.logs.time > 7.0].max() < 0.05  # wheel 2 held
+    assert np.linalg.norm(run.logs["pose"][-1, :2] - scenario.goal[:2]) < 0.03
+
+
+def test_the_coast_bound_covers_the_coast_without_any_torque():
+    # With no torque at all the axle damping alone slows the body: M_m v_dot
+    # = -B_m v, an exponential coast per eigen-direction that covers |v| x
+    # its time constant. The coast bound's T must be at least the longest
+    # translational one, or a robot that loses its braking wheels coasts
+    # past the segment the bound keeps free.
+    params = YoubotParameters()
+    model = MecanumModel(params)
+    rates = np.linalg.eigvals(
+        np.linalg.solve(model.M_m[:2, :2], model.reduced_damping[:2, :2])
+    )
+    assert np.all(np.isreal(rates)) and np.all(rates.real > 0)
+    assert ControllerConfig().approach_coast_time_s >= 1.0 / rates.real.min()
+
+
+def test_the_descent_is_cut_at_the_wheel_speed_barrier(rng, monkeypatch):
+    # Near the cap the law's acceleration is V_dot* less a share (1 - sigma)
+    # of its descent -J_I^T grad phi, the largest sigma that keeps every
+    # wheel's barrier h_i = cap - |s_i| by dh_i/dt >= -K h_i: the cut is
+    # along the descent alone, and where it cuts a wheel sits on its
+    # barrier exactly. Read back from the torques (thesis allocation, four
+    # healthy wheels, unsaturated: the roll-mode acceleration is V_dot*).
+    config = ControllerConfig(
+        allocation="thesis",
+        max_speed_mps=1e9,
+        approach_deceleration_mps2=0.0,
+        approach_coast_time_s=0.0,
+        saddle_speed_mps=0.0,
+    )
+    ctrl = NavigationFunctionController(MODEL, WORKSPACE, GOAL, config)
+    nf = ctrl.navigation_function(0)
+    K = config.nominal.K
+    r = MODEL.params.wheel_radius_m
+    cap = ctrl.wheel_speed_cap_radps
+
+    def accel(pose, v):
+        return MODEL.roll_mode_acceleration(v, ctrl.compute_torques(pose, v))
+
+    cut = 0
+    for pose, v in random_states(rng, nf, n=40):
+        speeds = MODEL.H @ v / r
+        v = v * rng.uniform(0.9, 1.1) * cap / np.abs(speeds).max()  # near the cap
+        speeds = MODEL.H @ v / r
+        a = accel(pose, v)
+        with monkeypatch.context() as m:
+            m.setattr(
+                NavigationFunctionController,
+                "_descent_within_wheel_cap",
+                lambda self, a0, a1, a2, *rest: (a0, a1, a2),
+            )
+            a_full = accel(pose, v)
+        descent = -J_I(pose[2]).T @ nf.gradient(pose)
+        share = (a_full - a) @ descent / (descent @ descent)
+        np.testing.assert_allclose(a_full - a, share * descent, atol=1e-6)
+        assert -1e-9 <= share <= 1.0 + 1e-9
+        # dh_i/dt + K h_i per wheel, and the descent's share of dh_i/dt.
+        margin = -np.sign(speeds) * (MODEL.H @ a) / r + K * (cap - np.abs(speeds))
+        pushes = -np.sign(speeds) * (MODEL.H @ descent) / r
+        if share > 1e-9:
+            cut += 1
+            # The binding wheel is on its barrier; the descent pushes it.
+            j = int(np.argmin(np.where(pushes < 0, margin, np.inf)))
+            assert margin[j] == pytest.approx(0.0, abs=1e-6)
+        if share < 1.0 - 1e-9:
+            # Every wheel the remaining descent drives on keeps its barrier.
+            assert np.all(margin[pushes < 0] >= -1e-6)
+    assert cut >= 5  # the case is exercised

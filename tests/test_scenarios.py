@@ -60,10 +60,10 @@ def check_acceptance(summary, torque_limit=5.0):
     assert summary["slip_time_fraction"] <= MAX_SLIP_TIME_FRACTION, summary
 
 
-def with_navigation(name, navigation):
+def with_navigation(name, navigation, **controller):
     scenario = load_scenario(name)
     scenario.controller = dataclasses.replace(
-        scenario.controller_config(), navigation=navigation
+        scenario.controller_config(), navigation=navigation, **controller
     )
     return scenario.validate()
 
@@ -76,7 +76,10 @@ def test_shipped_scenarios_reach_their_goals(name):
     # goal tolerance, ln(v_max / (rate tol)) / rate (1.5 s: lab's short run,
     # where the thesis's law brakes late and hard; docs/navigation.md,
     # "Fault states"). Faster in scenarios 1-3: the thesis's law creeps
-    # over phi's plateau.
+    # over phi's plateau. That is the law's own time, without the coast
+    # bound; the coast bound (a robot that loses its braking wheels coasts
+    # on the axle damping, 1.8 s) costs at most another 30 % (lab: its
+    # goal is 0.21 m from the inflated wall of a 1.5 m workspace).
     summary = simulate(load_scenario(name))
     assert SUMMARY_KEYS <= set(summary)
     check_acceptance(summary)
@@ -92,7 +95,9 @@ def test_shipped_scenarios_reach_their_goals(name):
     tail = (
         math.log(config.max_speed_mps / (rate * scenario.position_tolerance_m)) / rate
     )
-    assert summary["time_to_goal_s"] <= max(1.3 * thesis, thesis + tail)
+    free = simulate(with_navigation(name, "certified", approach_coast_time_s=0.0))
+    assert free["time_to_goal_s"] <= max(1.3 * thesis, thesis + tail)
+    assert summary["time_to_goal_s"] <= 1.3 * free["time_to_goal_s"]
 
 
 @pytest.mark.parametrize("name", ["scenario1", "scenario2", "scenario3", "lab"])

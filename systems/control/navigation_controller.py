@@ -19,7 +19,9 @@ scaled down to a speed limit (`max_speed_mps`, with u_d_dot scaled
 consistently): the slipping plant cannot brake from any speed in time.
 
 Beyond the thesis, u_d is also scaled down so that the wheel speeds it asks
-for, H u_d / r, stay below a share of the motors' no-load speed.
+for, H u_d / r, stay below a share of the motors' no-load speed, and the
+descent term of V_dot* is cut where it would drive a wheel past that cap
+(`_descent_within_wheel_cap`: a barrier on each wheel's speed).
 
 Two faulty wheels leave two torques for three degrees of freedom: the
 controller tracks position only (phi without the heading term) and lets the
@@ -269,9 +271,11 @@ class ControllerConfig:
     #: stays in the free space (an exponential coast of time constant T
     #: covers that distance): a diagonal pair that fails while the robot
     #: moves along its free direction cannot brake (the axle damping alone
-    #: slows that motion, with a 1.8 s time constant, until a turn brings
-    #: the push axis round). 0 turns it off.
-    approach_coast_time_s: float = 1.5
+    #: slows that motion until a turn brings the push axis round; its
+    #: translational time constants are 1.76 s and 1.79 s, so at 1.8 s the
+    #: segment covers the whole coast of a robot that no wheel brakes, and
+    #: the pair's coast barriers use the same T). 0 turns it off.
+    approach_coast_time_s: float = 1.8
     #: Traction allocation: the stopping-distance safety filter
     #: (systems.control.safety_filter, docs/safety_filter.md) on or off (off
     #: by default until the studies have measured it).
@@ -783,6 +787,7 @@ class NavigationFunctionController(LeafSystem):
             a0 = f0 + d0 - K * (ux - e0)
             a1 = f1 + d1 - K * (uy - e1)
             a2 = f2 + d2 - K * (w - e2)
+            push = (d0, d1, d2)
         else:
             descent = np.array((d0, d1, d2))
             u_d, u_d_dot = np.array((e0, e1, e2)), np.array((f0, f1, f2))
@@ -791,13 +796,20 @@ class NavigationFunctionController(LeafSystem):
                 # keeps the locked wheel still (a constant linear map).
                 u_d, u_d_dot = on_lock @ u_d[:2], on_lock @ u_d_dot[:2]
             u_d, u_d_dot = self._limit_speed(u_d, u_d_dot, spin, setup.max_speed)
+            push = descent
             if on_lock is not None:
                 accel = on_lock @ (u_d_dot + descent - gains.K * (velocity - u_d))[:2]
+                push = on_lock @ descent[:2]
             elif setup.steer:
                 accel = self._steer(setup.healthy, pose, velocity, u_d, u_d_dot)
+                push = None
             else:
                 accel = u_d_dot + descent - gains.K * (velocity - u_d)
             a0, a1, a2 = accel.tolist()
+        if push is not None:
+            a0, a1, a2 = self._descent_within_wheel_cap(
+                a0, a1, a2, push, ux, uy, w, gains.K
+            )
         demand = setup.demand_map @ np.array((a0, a1, a2, ux, uy, w, w * uy, w * ux))
         if not math.isfinite(demand.sum()):
             # Outside the free space (a collision) phi is undefined: brake
@@ -1079,6 +1091,45 @@ class NavigationFunctionController(LeafSystem):
         |H_i v + H_i2 spin| / r <= (|ux| + |uy| + (a + b)(|w| + |spin|)) / r."""
         bound = abs(ux) + abs(uy) + self._lever * (abs(w) + abs(spin))
         return bound / self._model.params.wheel_radius_m <= self._wheel_speed_cap
+
+    def _descent_within_wheel_cap(self, a0, a1, a2, push, ux, uy, w, gain):
+        """The body acceleration (a0, a1, a2) with its descent share `push`
+        (the -J_I^T grad phi of the law, on the locked wheel's constraint
+        where one is) cut to the largest share sigma in [0, 1] that keeps
+        the wheel-speed barrier h_i = cap - |s_i| >= 0 of every wheel
+        (s_i = H_i V / r) by dh_i/dt >= -K h_i: the descent never drives a
+        wheel beyond the cap that u_d keeps; the rest of the acceleration
+        (the velocity loop towards u_d, whose wheels are within the cap,
+        and u_d's rate) is left whole. Only the descent is unbounded: near an
+        obstacle or the goal |grad phi| reaches metres per second squared
+        and, with u_d held at the cap, would outrun the loop's K |e_v| (a
+        robot pivoting about a locked wheel sped its far wheel past the
+        motor's no-load speed).
+
+        sigma < 1 adds (1 - sigma) grad phi . J_I e_v to L_dot (a term of
+        either sign, only while a wheel is at its cap), which the velocity
+        loop's -K |e_v|^2 dominates once e_v is small."""
+        r = self._model.params.wheel_radius_m
+        cap = self._wheel_speed_cap
+        bound = (abs(ux) + abs(uy) + self._lever * abs(w)) / r
+        # |H_i a| / r <= (|a0| + |a1| + (a + b)|a2|) / r: no row can bind.
+        if (abs(a0) + abs(a1) + self._lever * abs(a2)) / r <= gain * (cap - bound):
+            return a0, a1, a2
+        speeds = self._wheel_speed_map @ np.array((ux, uy, w))
+        rates = self._wheel_speed_map @ np.array((a0, a1, a2))
+        pushes = self._wheel_speed_map @ np.asarray(push)
+        sigma = 1.0
+        for speed, rate, share in zip(speeds.tolist(), rates.tolist(), pushes.tolist()):
+            sign = 1.0 if speed >= 0.0 else -1.0
+            room = gain * (cap - abs(speed)) - sign * (rate - share)
+            towards = sign * share
+            if towards > 0.0 and sigma * towards > room:
+                sigma = max(room, 0.0) / towards
+        if sigma == 1.0:
+            return a0, a1, a2
+        cut = 1.0 - sigma
+        p0, p1, p2 = np.asarray(push).tolist()
+        return a0 - cut * p0, a1 - cut * p1, a2 - cut * p2
 
     def _limit_speed(self, u_d, u_d_dot, spin: float, max_speed: float):
         """u_d scaled down to the speed limit `max_speed` and then to the

@@ -62,9 +62,12 @@ class CommandIntegral(LeafSystem):
 
     def _update(self, context, discrete_state):
         integral, output = self._advance(context)
-        discrete_state.get_mutable_vector(self._state).SetFromVector(
-            np.concatenate([integral, output, [context.get_time()]])
-        )
+        # In place: no new vector per update (200 Hz).
+        x = discrete_state.get_mutable_vector(self._state).get_mutable_value()
+        n = self._size
+        x[:n] = integral
+        x[n : 2 * n] = output
+        x[2 * n] = context.get_time()
 
     def _calc_integral(self, context, output):
         output.SetFromVector(self._advance(context)[0])
