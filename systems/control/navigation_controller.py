@@ -1085,12 +1085,17 @@ class NavigationFunctionController(LeafSystem):
             return False
         return self._surely_under_wheel_speed_cap(ux, uy, w, spin)
 
+    def _rim_bound(self, x, y, yaw) -> float:
+        """(|x| + |y| + (a + b) |yaw|) / r: a bound on every wheel's
+        |H_i (x, y, yaw)| / r (its speed for a body velocity, its rate for
+        an acceleration)."""
+        return (abs(x) + abs(y) + self._lever * abs(yaw)) * self._inv_radius
+
     def _surely_under_wheel_speed_cap(self, ux, uy, w, spin) -> bool:
         """True when every wheel of body velocity (ux, uy, w), turning with
         `spin` besides, is within the wheel-speed cap by the bound
         |H_i v + H_i2 spin| / r <= (|ux| + |uy| + (a + b)(|w| + |spin|)) / r."""
-        bound = abs(ux) + abs(uy) + self._lever * (abs(w) + abs(spin))
-        return bound / self._model.params.wheel_radius_m <= self._wheel_speed_cap
+        return self._rim_bound(ux, uy, abs(w) + abs(spin)) <= self._wheel_speed_cap
 
     def _descent_within_wheel_cap(self, a0, a1, a2, push, ux, uy, w, gain):
         """The body acceleration (a0, a1, a2) with its descent share `push`
@@ -1109,12 +1114,9 @@ class NavigationFunctionController(LeafSystem):
         sigma < 1 adds (1 - sigma) grad phi . J_I e_v to L_dot (a term of
         either sign, only while a wheel is at its cap), which the velocity
         loop's -K |e_v|^2 dominates once e_v is small."""
-        r = self._model.params.wheel_radius_m
         cap = self._wheel_speed_cap
-        bound = (abs(ux) + abs(uy) + self._lever * abs(w)) / r
-        # |H_i a| / r <= (|a0| + |a1| + (a + b)|a2|) / r: no row can bind.
-        if (abs(a0) + abs(a1) + self._lever * abs(a2)) / r <= gain * (cap - bound):
-            return a0, a1, a2
+        if self._rim_bound(a0, a1, a2) <= gain * (cap - self._rim_bound(ux, uy, w)):
+            return a0, a1, a2  # no wheel's row can bind
         speeds = self._wheel_speed_map @ np.array((ux, uy, w))
         rates = self._wheel_speed_map @ np.array((a0, a1, a2))
         pushes = self._wheel_speed_map @ np.asarray(push)
@@ -1208,7 +1210,7 @@ class NavigationFunctionController(LeafSystem):
         commands (divided by each wheel's effectiveness)."""
         motor = self._motor
         e = setup.e
-        if (abs(ux) + abs(uy) + self._lever * abs(w)) * self._inv_radius < self._knee:
+        if self._rim_bound(ux, uy, w) < self._knee:
             # Every wheel (|H_i v| / r <= the left side) is below the speed
             # where the back-EMF limit drops under the current limit.
             lower, upper = setup.lower, setup.upper
