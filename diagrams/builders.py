@@ -43,6 +43,7 @@ from systems.plant.actuators import (
     add_wheel_actuation,
 )
 from systems.plant.slip_plant import MecanumSlipPlant
+from systems.sensors.odometry import WheelOdometry
 from systems.sensors.pose_sensor import NoisyPoseSensor, PoseNoiseConfig
 from vision.camera_loop import MarkerCameraHandles, add_marker_camera
 from vision.estimator import MEASUREMENT_SIGMAS
@@ -120,10 +121,25 @@ def add_actuation(
     return Actuation(injector, actuators)
 
 
+def add_wheel_odometry(
+    builder: DiagramBuilder, model: MecanumModel, wheel_speeds: OutputPort
+) -> WheelOdometry:
+    """The drive's velocity feedback, named "odometry": the body velocity of
+    the measured `wheel_speeds` (connect its wheel_locked input to the
+    diagnosis's belief)."""
+    odometry = builder.AddNamedSystem("odometry", WheelOdometry(model))
+    builder.Connect(wheel_speeds, odometry.GetInputPort("wheel_speeds"))
+    return odometry
+
+
 def add_navigation_controller(
-    builder: DiagramBuilder, scenario: ScenarioConfig, model: MecanumModel
+    builder: DiagramBuilder,
+    scenario: ScenarioConfig,
+    model: MecanumModel,
+    pose_feedback: bool | None = None,
 ) -> NavigationFunctionController:
-    """The scenario's Navigation-Function controller, named "controller";
+    """The scenario's Navigation-Function controller, named "controller",
+    with the gains of its feedback (`ScenarioConfig.controller_config`);
     raises ValueError if the scenario's start is not a valid start."""
     controller = builder.AddNamedSystem(
         "controller",
@@ -131,7 +147,7 @@ def add_navigation_controller(
             model,
             scenario.workspace.build(),
             scenario.goal,
-            scenario.controller_config(),
+            scenario.controller_config(pose_feedback),
             control_heading=scenario.control_heading,
             allow_blocked_passages=scenario.workspace.allow_blocked_passages,
             # The safety filter's latency: the camera's and the actuators' lag.

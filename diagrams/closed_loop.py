@@ -16,6 +16,7 @@ import dataclasses
 import time
 
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder, EventStatus
+from pydrake.systems.primitives import ZeroOrderHold
 
 from diagrams.analysis.logs import LoggedRun, Logs
 from diagrams.analysis.scenario import RestClock
@@ -31,6 +32,7 @@ from diagrams.builders import (
     add_navigation_controller,
     add_plant,
     add_pose_measurement,
+    add_wheel_odometry,
     collect_logs,
     diagnosis_outputs,
     export_outputs,
@@ -43,8 +45,9 @@ from diagrams.simulation import add_monitor, advance_with_progress, make_simulat
 from systems.control.navigation_controller import NavigationFunctionController
 from systems.diagnosis.hypothesis_bank import HypothesisBank
 from systems.diagnosis.oracle import FaultOracle
-from systems.model.mecanum_model import MecanumModel
+from systems.model.mecanum_model import NUM_WHEELS, MecanumModel
 from systems.plant.slip_plant import MecanumSlipPlant, add_state_selector
+from systems.sensors.odometry import WheelOdometry
 from systems.sensors.pose_sensor import PoseLinkDelay
 from vision.camera_loop import MarkerCameraHandles
 from vision.velocity_filter import PoseVelocityEstimator
@@ -94,12 +97,13 @@ def make_closed_loop(
 
     `pose_link_latency_s` (in (0, 1/30) s; no camera): the drive's feedback
     in one process, the one-process simulation to compare the drive with.
-    The controller reads, instead of the true pose, the robot's noisy 30 Hz
-    pose (`diagrams.hardware.pose_noise`, the same samples) released that
-    long after each sample and stamped with its release time
-    (`PoseLinkDelay`, as the drive's `PoseReceiver` stamps a receipt),
-    through the drive's velocity filter; the bank reads the released
-    samples."""
+    The controller (with the gains for pose feedback) reads, instead of the
+    true pose, the robot's noisy 30 Hz pose (`diagrams.hardware.pose_noise`,
+    the same samples) released that long after each sample and stamped with
+    its release time (`PoseLinkDelay`, as the drive's `PoseReceiver` stamps
+    a receipt), through the drive's pose filter, and the body velocity of
+    the wheel speeds sampled at the robot's status rate (the drive's
+    `WheelOdometry`); the bank reads the released samples."""
     if hardware:
         from diagrams.hardware import make_drive_loop
 
@@ -111,7 +115,12 @@ def make_closed_loop(
     plant = add_plant(builder, scenario.simulated_robot)
     # The controller and the diagnosis use the nominal model, not the plant's.
     model = MecanumModel(scenario.robot)
-    controller = add_navigation_controller(builder, scenario, model)
+    controller = add_navigation_controller(
+        builder,
+        scenario,
+        model,
+        pose_feedback=scenario.camera.enabled or pose_link_latency_s is not None,
+    )
     actuation = add_actuation(
         builder,
         plant,
@@ -127,7 +136,7 @@ def make_closed_loop(
     if pose_link_latency_s is not None:
         if scenario.camera.enabled:
             raise ValueError("pose_link_latency_s: only without the camera")
-        link = _add_pose_link(builder, scenario, plant, pose_link_latency_s)
+        link = _add_pose_link(builder, scenario, plant, model, pose_link_latency_s)
         feedback = link.feedback
     elif scenario.camera.enabled:
         camera = add_camera(
@@ -184,6 +193,11 @@ def make_closed_loop(
             source.GetOutputPort(source_output),
             controller.GetInputPort(controller_input),
         )
+    if link is not None:
+        builder.Connect(
+            source.GetOutputPort("wheel_locked"),
+            link.odometry.GetInputPort("wheel_locked"),
+        )
     # The true state through C++ selectors where it is a part of the plant's
     # state (logged at every sample).
     outputs = {
@@ -211,12 +225,18 @@ def make_closed_loop(
 class _PoseLink:
     feedback: dict  # the controller's pose and body_velocity
     measurement: PoseMeasurement  # the bank's
+    odometry: WheelOdometry  # its wheel_locked: the diagnosis's belief
 
 
-def _add_pose_link(builder, scenario, plant, latency_s: float) -> _PoseLink:
-    """Noisy pose -> PoseLinkDelay -> the drive's velocity filter (see
-    `make_closed_loop`'s pose_link_latency_s)."""
-    from diagrams.hardware import drive_velocity_filter_config, pose_noise
+def _add_pose_link(builder, scenario, plant, model, latency_s: float) -> _PoseLink:
+    """Noisy pose -> PoseLinkDelay -> the drive's velocity filter, and the
+    wheel speeds sampled at the robot's status rate -> the drive's odometry
+    (see `make_closed_loop`'s pose_link_latency_s)."""
+    from diagrams.hardware import (
+        STATUS_RATE_HZ,
+        drive_velocity_filter_config,
+        pose_noise,
+    )
 
     noise = pose_noise(scenario)
     sensor = add_pose_measurement(
@@ -231,14 +251,23 @@ def _add_pose_link(builder, scenario, plant, latency_s: float) -> _PoseLink:
     )
     for name in ("pose", "valid", "timestamp"):
         builder.Connect(delay.GetOutputPort(name), vfilter.GetInputPort(name))
+    status = builder.AddNamedSystem(
+        "wheel_status", ZeroOrderHold(1.0 / STATUS_RATE_HZ, NUM_WHEELS)
+    )
+    builder.Connect(plant.GetOutputPort("wheel_speeds"), status.get_input_port())
+    odometry = add_wheel_odometry(builder, model, status.get_output_port())
     return _PoseLink(
-        {name: vfilter.GetOutputPort(name) for name in ("pose", "body_velocity")},
+        {
+            "pose": vfilter.GetOutputPort("pose"),
+            "body_velocity": odometry.GetOutputPort("body_velocity"),
+        },
         PoseMeasurement(
             delay.GetOutputPort("pose"),
             delay.GetOutputPort("valid"),
             sensor.period_s,
             sensor.sigmas,
         ),
+        odometry,
     )
 
 

@@ -1,14 +1,18 @@
 """The closed loop split at the robot's driver, over LCM (README "Running on
 a robot").
 
-- `make_drive_loop` (the ``drive`` process): the controller, the
-  hypothesis bank (or the oracle) and a velocity filter, as in
-  `diagrams.closed_loop.make_closed_loop`; the plant and the pose source
+- `make_drive_loop` (the ``drive`` process): the controller (with the
+  gains for pose feedback, `ScenarioConfig.controller_config`), the
+  hypothesis bank (or the oracle), a pose filter and the wheel odometry, as
+  in `diagrams.closed_loop.make_closed_loop`; the plant and the pose source
   are replaced by subscribers (``MECANUM_POSE``, ``MECANUM_WHEEL_STATUS``),
-  the torque command goes out on ``MECANUM_WHEEL_COMMAND``. It exports the
-  closed loop's port names (``pose`` and ``body_velocity`` are the filtered
-  measurement; ``contact_forces``, ``slip_velocities`` and ``wheel_modes``,
-  which no encoder measures, are zeros) and ``pose_ok``, ``command_holding``,
+  the torque command goes out on ``MECANUM_WHEEL_COMMAND``. The controller
+  reads the filtered pose and the body velocity of the encoders
+  (`systems.sensors.odometry`, without the wheels the diagnosis believes
+  locked); the bank reads the pose samples. It exports the closed loop's
+  port names (``pose`` and ``body_velocity`` are that feedback;
+  ``contact_forces``, ``slip_velocities`` and ``wheel_modes``, which no
+  encoder measures, are zeros) and ``pose_ok``, ``command_holding``,
   ``robot_status``.
 - `make_robot` (the ``robot`` process, the simulated base as hardware): the
   plant, the motors and the scenario's faults, a noisy pose source; it
@@ -48,6 +52,7 @@ from diagrams.builders import (
     add_navigation_controller,
     add_plant,
     add_pose_measurement,
+    add_wheel_odometry,
     collect_logs,
     diagnosis_outputs,
     export_outputs,
@@ -159,7 +164,7 @@ def make_drive_loop(
     builder = DiagramBuilder()
     lcm_system = builder.AddNamedSystem("lcm", LcmInterfaceSystem(lcm))
     model = MecanumModel(scenario.robot)
-    controller = add_navigation_controller(builder, scenario, model)
+    controller = add_navigation_controller(builder, scenario, model, pose_feedback=True)
     noise = pose_noise(scenario)
     pose_sub, pose_ser = _subscriber(
         builder, lcm_system, POSE_CHANNEL, pose_t, "pose_sub"
@@ -182,9 +187,23 @@ def make_drive_loop(
     )
     for name in ("pose", "valid", "timestamp"):
         builder.Connect(pose_rx.GetOutputPort(name), vfilter.GetInputPort(name))
-    for name in ("pose", "body_velocity"):
-        builder.Connect(vfilter.GetOutputPort(name), controller.GetInputPort(name))
+    # The velocity from the encoders, the pose from the pose source.
+    odometry = add_wheel_odometry(
+        builder, model, status_rx.GetOutputPort("wheel_speeds")
+    )
+    builder.Connect(vfilter.GetOutputPort("pose"), controller.GetInputPort("pose"))
+    builder.Connect(
+        odometry.GetOutputPort("body_velocity"),
+        controller.GetInputPort("body_velocity"),
+    )
     torque = controller.GetOutputPort("torque_command")
+    control_period = scenario.controller_config(pose_feedback=True).period_s
+    encoder = builder.AddNamedSystem(
+        "command_encoder",
+        CommandEncoder(control_period, PUBLISH_OFFSET_S, wall_clock=wall_clock),
+    )
+    builder.Connect(torque, encoder.GetInputPort("torque_command"))
+    builder.Connect(pose_rx.GetOutputPort("pose_ok"), encoder.GetInputPort("pose_ok"))
     if scenario.diagnosis == "bank":
         measurement = PoseMeasurement(
             pose_rx.GetOutputPort("pose"),
@@ -196,7 +215,8 @@ def make_drive_loop(
             builder,
             model,
             measurement,
-            torque,
+            # what the wheels were asked for: zero while holding
+            encoder.GetOutputPort("torque_sent"),
             command_period_s=controller.period_s,
             command_lag_s=scenario.actuator_time_constant_s,
         )
@@ -214,13 +234,9 @@ def make_drive_loop(
             source.GetOutputPort(source_output),
             controller.GetInputPort(controller_input),
         )
-    control_period = scenario.controller_config().period_s
-    encoder = builder.AddNamedSystem(
-        "command_encoder",
-        CommandEncoder(control_period, PUBLISH_OFFSET_S, wall_clock=wall_clock),
+    builder.Connect(
+        source.GetOutputPort("wheel_locked"), odometry.GetInputPort("wheel_locked")
     )
-    builder.Connect(torque, encoder.GetInputPort("torque_command"))
-    builder.Connect(pose_rx.GetOutputPort("pose_ok"), encoder.GetInputPort("pose_ok"))
     publisher = _publisher(
         builder,
         lcm_system,
@@ -233,7 +249,7 @@ def make_drive_loop(
     builder.Connect(encoder.GetOutputPort("message"), publisher.get_input_port())
     outputs = {
         "pose": vfilter.GetOutputPort("pose"),
-        "body_velocity": vfilter.GetOutputPort("body_velocity"),
+        "body_velocity": odometry.GetOutputPort("body_velocity"),
         "wheel_speeds": status_rx.GetOutputPort("wheel_speeds"),
         "wheel_angles": status_rx.GetOutputPort("wheel_angles"),
     }

@@ -192,8 +192,9 @@ class ScenarioConfig:
     #: torque (loss), a share of it (partial) or is locked (kinds).
     faults: FaultConfig = dataclasses.field(default_factory=FaultConfig)
     #: The gain schedule; unset: `ControllerConfig()` with ground-truth
-    #: feedback, `camera_gain_preset()` (lower velocity gain K) when
-    #: camera.enabled. See `controller_config()`.
+    #: feedback, `camera_gain_preset()` (lower velocity gain K) when the
+    #: feedback is filtered from 30 Hz poses (camera.enabled, the drive's
+    #: pose link). See `controller_config()`.
     controller: ControllerConfig | None = None
     #: Where the controller's fault_state comes from: "oracle" (the injected
     #: truth after faults.oracle_delay_s) or "bank" (the hypothesis bank on
@@ -339,12 +340,16 @@ class ScenarioConfig:
         """The robot the plant simulates: `plant_robot`, else `robot`."""
         return self.plant_robot or self.robot
 
-    def controller_config(self) -> ControllerConfig:
+    def controller_config(self, pose_feedback: bool | None = None) -> ControllerConfig:
         """The controller's gains: the scenario's own, or the default for its
-        pose feedback (ground truth or camera)."""
+        feedback: ground truth, or (`pose_feedback`; None: camera.enabled)
+        pose and velocity filtered from 30 Hz pose samples, the camera's or
+        a pose link's (`camera_gain_preset`)."""
         if self.controller is not None:
             return self.controller
-        return camera_gain_preset() if self.camera.enabled else ControllerConfig()
+        if pose_feedback is None:
+            pose_feedback = self.camera.enabled
+        return camera_gain_preset() if pose_feedback else ControllerConfig()
 
     def navigation_function(self, n_faults: int = 0) -> NavigationFunction:
         """The controller's navigation function with `n_faults` faulty

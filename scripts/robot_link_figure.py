@@ -60,10 +60,10 @@ def main():
         [
             "PoseReceiver (pose <= 150 ms old and valid,",
             "  else zero torque, MODE_ZERO, flagged)",
-            "velocity filter -> NavigationFunctionController",
+            "pose filter + wheel odometry (velocity)",
+            "  -> NavigationFunctionController",
             "hypothesis bank (fault_state)",
             "CommandEncoder -> publisher, 200 Hz",
-            "WheelStatusReceiver (logs)",
             "Ctrl-C / SIGTERM: sends MODE_STOP, then ends",
             "writes logs, summary (link stats), figures",
         ],

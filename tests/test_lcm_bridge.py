@@ -198,7 +198,8 @@ def test_lockstep_closed_loop_matches_the_one_process_simulation(scenario2):
 def test_drive_holds_zero_torque_while_the_pose_is_stale_or_invalid():
     """CommandEncoder after PoseReceiver: the controller's torque while the
     newest pose is valid and at most 150 ms old, else zero torque
-    (MODE_ZERO, ``holding``); a restarted pose source is taken at once."""
+    (MODE_ZERO, ``holding``); ``torque_sent`` (the bank's torque) is what
+    the message asks for; a restarted pose source is taken at once."""
     from pydrake.lcm import DrakeLcm
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
@@ -230,7 +231,10 @@ def test_drive_holds_zero_torque_while_the_pose_is_stale_or_invalid():
         lcm.Publish(POSE_CHANNEL, m.encode())
 
     def command():
-        return encoder.GetOutputPort("message").Eval(ctx)
+        message = encoder.GetOutputPort("message").Eval(ctx)
+        sent = encoder.GetOutputPort("torque_sent").Eval(ctx)
+        assert list(sent) == list(message.torque_Nm)
+        return message
 
     assert command().control_mode == wheel_command_t.MODE_ZERO  # no pose yet
     pose(1, 1.0)
@@ -265,3 +269,34 @@ def test_make_closed_loop_hardware_keeps_the_port_names(scenario2):
     sim_ports = set(exported_outputs(make_closed_loop(scenario2).diagram))
     drive = make_closed_loop(scenario2, hardware=True, lcm=DrakeLcm("memq://"))
     assert sim_ports <= set(exported_outputs(drive.diagram))
+
+
+def test_a_hold_is_not_taken_for_a_fault():
+    """The pose source loses the base for 0.3 s while it moves (quality 0:
+    the drive holds, zero torque, and the base coasts on). The bank steps
+    under the torque the commands asked for (zero), not the controller's,
+    which goes on asking: it sees no fault and asks for no excitation.
+    (Under the controller's torque it saw the coast as wheels that had not
+    pushed and asked for an excitation at once.)"""
+    scenario = load_scenario("scenario1")
+    scenario.diagnosis = "bank"
+    start, end = 2.0, 2.3
+
+    def lose_the_base(lcm, t):
+        if start <= t < end:
+            m = pose_t()
+            m.utime, m.sequence, m.quality = int(t * 1e6), 100000 + round(t * 1e3), 0.0
+            lcm.Publish(POSE_CHANNEL, m.encode())
+
+    run = run_lockstep(scenario, duration_s=4.0, tamper=lose_the_base)
+    logs = run.drive_logs
+    held = logs["command_holding"][:, 0] > 0.5
+    # (the robot's own samples still arrive: the drive takes each for the
+    # millisecond before the next invalid one)
+    assert held[(logs.time > start) & (logs.time < end)].mean() > 0.8
+    assert not held[logs.time > end + 0.01].any()
+    speed = np.linalg.norm(run.robot_logs["body_velocity"][:, :2], axis=1)
+    assert speed[np.searchsorted(run.robot_logs.time, end)] > 0.1  # moving
+    assert not logs["detected"].any()
+    assert not logs["excitation"][:, 0].any()
+    assert not logs["fault_state"].any()

@@ -189,41 +189,27 @@ def _scenario2_bank(tmp_path):
     return path, load_scenario(str(path))
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="the path after the fault turns on milliseconds of link timing: "
-    "without excitations one of 2 runs isolated wheel 4 first and collided; "
-    "with them and the onset restart (one run) wheel 1 at 6.07 s (one "
-    "process 5.84 s), 1.2 cm before the fault, 12.9 cm over the run (README, "
-    "Running on a robot)",
-)
 def test_scenario2_as_two_processes_matches_the_one_process_simulation(tmp_path):
     """Done-when item 1: scenario 2 (wheel 1 lost at 5 s), a `robot` and a
     `drive` (hypothesis bank) process on udpm in the private namespace,
     paced at PACE. The robot's clock starts with the first command, so its
     fault strikes 5 s into the drive's run. The base reaches the goal, the
     bank isolates wheel 1, and the path is compared with the one-process
-    simulation of the drive's feedback with the measured pose latency
-    (`simulate_scenario(..., pose_link_latency_s=PACE x the drive's mean
-    pose latency)`: the controller reads the same noisy 30 Hz pose, stamped
-    that late, through the same velocity filter; the bank the same
-    samples).
+    simulation of the drive's feedback with the measured loop delay
+    (`simulate_scenario(..., pose_link_latency_s=PACE x (the pose's mean
+    latency + the command's))`: the controller reads the same noisy 30 Hz
+    pose, stamped that late, through the same pose filter, and the wheel
+    odometry; the bank the same samples).
 
-    Measured (2 runs): the pose link 12 ms (wall; poll 2 ms simulated = 8
-    ms wall at this pace), commands 10 ms, so 5.6 ms of loop delay
-    simulated. Run 1: wheel 1 isolated at 5.37 s (one process 5.44 s),
-    path within 0.7 cm before the fault, 1.5 cm over the run (7.2 cm
-    against a one-process run with the pose latency alone, 3.1 ms: the
-    command's share of the loop delay matters). Run 2: the bank isolated
-    wheel 4 first (5.6 s), then 1 and 4, and the base collided: the bank's
-    decision in the second after the fault turns on milliseconds of timing
-    (the memq lockstep, 1-3 ms on each link, already lies 7-13 cm from
-    one-process runs with 1-5 ms of pose latency). Hence xfail, not
-    strict: the done-when holds in some runs, not reliably. With the active
-    diagnosis (docs/active_diagnosis.md), one run: wheel 1 isolated at
-    5.47 s in both processes and in the one-process run, the path 0.5 cm
-    from it before the fault and 5.2 cm over the run (the excitations,
-    started a few ms apart, part the paths)."""
+    Measured (7 runs, loop delay 4.9-6.0 ms simulated): wheel 1 isolated
+    at 6.31 s in every run and in the one-process run, the path within
+    0.3-0.4 cm of it before the fault and 0.3-1.0 cm over the run. (Before
+    the drive took its velocity from the encoders, the filtered velocity's
+    noise made the loop's path turn on a millisecond: 8-13 cm, an xfail.
+    One run with the encoders, before the bank stepped under the torque
+    sent, lost 8 cm to a false alarm: the drive had held for its first
+    80 ms while the bank integrated the controller's torque;
+    tests/test_lcm_bridge.py::test_a_hold_is_not_taken_for_a_fault.)"""
     problem = _namespace_problem()
     if problem is not None:
         pytest.skip(f"no private network namespace for udpm: {problem}")

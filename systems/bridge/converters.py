@@ -447,8 +447,10 @@ class WheelStatusReceiver(_Receiver):
 class CommandEncoder(LeafSystem):
     """Drive side: the controller's ``torque_command`` as a
     `wheel_command_t` (MODE_TORQUE) while ``pose_ok``; otherwise zero
-    torque, MODE_ZERO (flagged: ``holding`` is 1). Sequence: the publish
-    period's count."""
+    torque, MODE_ZERO (flagged: ``holding`` is 1). ``torque_sent`` is the
+    torque the message asks for (what the diagnosis must integrate: the
+    controller's torque while holding never reaches the wheels). Sequence:
+    the publish period's count."""
 
     def __init__(self, period_s: float, offset_s: float = 0.0, wall_clock=False):
         super().__init__()
@@ -461,9 +463,16 @@ class CommandEncoder(LeafSystem):
         self.DeclareVectorOutputPort(
             "holding", 1, lambda c, o: o.SetAtIndex(0, float(not self._pose_ok(c)))
         )
+        self.DeclareVectorOutputPort("torque_sent", 4, self._calc_sent)
 
     def _pose_ok(self, context) -> bool:
         return self._ok.Eval(context)[0] > 0.5
+
+    def _calc_sent(self, context, output):
+        if self._pose_ok(context):
+            output.SetFromVector(self._torque.Eval(context))
+        else:
+            output.SetZero()
 
     def _calc(self, context, output):
         m = wheel_command_t()

@@ -378,7 +378,9 @@ def thesis_gain_preset() -> ControllerConfig:
 
 
 def camera_gain_preset() -> ControllerConfig:
-    """The default gains for pose feedback from the 30 Hz ceiling camera.
+    """The default gains for pose feedback from 30 Hz pose samples: the
+    ceiling camera's, or a pose source's over the drive's link
+    (`diagrams.hardware`, whose velocity comes from the wheel encoders).
 
     The exponents k and gradient gains k_NF are the defaults'; the velocity
     gain K is 10 in every fault state. The velocity error comes from a filter
