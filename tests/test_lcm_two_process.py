@@ -2,11 +2,12 @@
 private network namespace that the test makes (`unshare -rn`: its own
 loopback, a multicast route on it, ttl=0): nothing leaves the namespace.
 
-Scenario 1 (no fault: four wheels brake). A first drive runs 5 s and ends (it sends MODE_STOP: the robot brakes); a
+Scenario 1 (no fault: four wheels brake). A first drive runs 3 s and ends (it sends MODE_STOP: the robot brakes); a
 second drive starts (the robot takes the restarted sender), is SIGKILLed
-mid-run: the robot's watchdog brakes the base to rest within 0.3 s of its
-last command (simulated time); then SIGTERM ends the robot, which writes
-its summary. Messages really crossed: the robot never publishes commands
+mid-run, the base cruising (0.76-0.83 m/s in 6 runs): the robot's watchdog
+brakes it to rest within 0.3 s of its last command (simulated time;
+measured 0.27-0.29 s: 50 ms of watchdog, then the four wheels at the
+floor's limit); then SIGTERM ends the robot, which writes its summary. Messages really crossed: the robot never publishes commands
 itself, so each command it counted came from a drive process (DrakeLcm
 falls back to memq silently when a udpm URL fails: then it counts none)."""
 
@@ -67,7 +68,7 @@ def test_robot_and_drive_processes_over_udpm_in_a_private_namespace(tmp_path):
         opts="--lcm-url {URL} --quiet"
         $run robot scenario1 --out robot --duration 600 $opts > robot.log 2>&1 &
         robot=$!
-        $run drive scenario1 --out drive1 --duration 5 $opts > drive1.log 2>&1
+        $run drive scenario1 --out drive1 --duration 3 $opts > drive1.log 2>&1
         echo "drive1 exit $?"
         $run report drive1 > report.log 2>&1
         echo "report exit $?"
@@ -78,7 +79,7 @@ def test_robot_and_drive_processes_over_udpm_in_a_private_namespace(tmp_path):
             grep -q commanding drive2.log && break
             sleep 0.5
         done
-        sleep 4  # mid-run
+        sleep 0.4  # mid-run: the base speeding up
         kill -KILL $drive
         wait $drive
         echo "drive2 exit $?"
@@ -127,6 +128,14 @@ def test_robot_and_drive_processes_over_udpm_in_a_private_namespace(tmp_path):
     last = stops[-1]  # drive 2 killed
     assert last["at_rest_s"] is not None, stops
     assert last["at_rest_s"] - last["last_command_s"] <= 0.3, stops
+    # ... while the base moved
+    from diagrams.analysis.logs import Logs
+
+    logs = Logs.load(tmp_path / "robot" / "logs.npz")
+    at_kill = np.searchsorted(logs.time, last["last_command_s"])
+    speed = np.linalg.norm(logs["body_velocity"][at_kill, :2])
+    print(f"speed when drive 2 was killed: {speed:.2f} m/s")
+    assert speed > 0.1, speed
     print("robot link", commands, "watchdog stops", stops, "drive link", poses)
 
 
