@@ -776,3 +776,38 @@ def test_the_descent_is_cut_at_the_wheel_speed_barrier(rng, monkeypatch):
             # Every wheel the remaining descent drives on keeps its barrier.
             assert np.all(margin[pushes < 0] >= -1e-6)
     assert cut >= 5  # the case is exercised
+
+
+def test_a_belief_without_two_degrees_of_freedom_brakes_within_the_floor(rng):
+    """Robustness sample 301's belief: wheels 2 and 4 believed locked while
+    wheel 4 was lost and wheel 2 rolled. If every wheel rolls, the brake's
+    torques keep the predicted contact forces in the traction allocation's
+    friction box: the least-squares brake scaled as a whole (the same
+    direction, so still negative work on the motion), exactly where it
+    would leave the box (a step more would), else untouched. (It asked
+    wheel 1 for 4.2 N m, which slipped and spun to 25 rad/s.)"""
+    model = MecanumModel(YoubotParameters())
+    ctrl = NavigationFunctionController(model, WORKSPACE, GOAL, ControllerConfig())
+    allocator = ctrl.allocator
+    pose = (-1.0, -0.5, 0.4)
+    faulty, locked = (1, 3), (1, 3)
+    setup = ctrl._setup(faulty, None, locked)
+    scaled = 0
+    for _ in range(40):
+        v = rng.uniform(-0.8, 0.8, 3)
+        tau = ctrl.compute_torques(pose, v, faulty, None, locked)
+        force = model.M_m @ (-setup.gain * v) + model.reduced_bias(v)
+        unscaled = ctrl._scaled_to_limit(setup.allocation @ force)
+        F_tau, f0 = allocator.rolling_forces(v)
+        G, h = allocator._G, allocator._h
+        assert v @ (model.A_m @ tau) < 0.0
+        ratio = (tau @ unscaled) / (unscaled @ unscaled)
+        np.testing.assert_allclose(tau, ratio * unscaled, atol=1e-12)
+        if np.all(G @ (F_tau @ unscaled + f0) <= h + 1e-9):
+            np.testing.assert_allclose(tau, unscaled, atol=1e-12)
+            continue
+        scaled += 1
+        assert 0.0 < ratio < 1.0
+        assert np.all(G @ (F_tau @ tau + f0) <= h + 1e-9)
+        assert np.any(G @ (F_tau @ (1.01 * tau) + f0) > h)
+    assert scaled > 5

@@ -251,18 +251,7 @@ class TractionAllocator:
         `barriers` (U, bounds), U (k x 2) body directions: the rows
         U . sum(f) <= bounds on the sum of the contact forces in R (the
         safety filter's; needs an allocator made with barrier_rows >= k)."""
-        maps = self._rolling_maps.get(locked)
-        if maps is None:
-            F_tau, F_bias = self.model.roll_force_map(locked)
-            p = self.model.params
-            # f_0 = F_bias Q0(N v, 0), Q0 = (m w uy, -m w ux, 0, -D_r phi_dot,
-            # 0): the Coriolis part and the damping part (phi_dot = N_w v),
-            # one map over (w uy, w ux, ux, uy, w).
-            damping = -p.wheel_damping_Nms * F_bias[:, 3:7] @ self.model.N[3:7]
-            coriolis = F_bias[:, :2] * [p.total_mass_kg, -p.total_mass_kg]
-            maps = (F_tau, np.hstack([coriolis, damping]))
-            self._rolling_maps[locked] = maps
-        F_tau, F_0 = maps
+        F_tau, f0 = self.rolling_forces(velocity, locked)
         pinv = self._pinv.get(key)
         if pinv is None:
             # The min-norm inverse over the free wheels, as a 4 x k map
@@ -270,8 +259,6 @@ class TractionAllocator:
             pinv = np.zeros((NUM_WHEELS, C.shape[0]))
             pinv[list(free)] = np.linalg.pinv(C[:, list(free)])
             self._pinv[key] = pinv
-        ux, uy, w = np.asarray(velocity).tolist()
-        f0 = F_0 @ np.array([w * uy, w * ux, ux, uy, w])
         tau = pinv @ (d1 + d0)
         rows = None
         if barriers is not None:
@@ -288,6 +275,38 @@ class TractionAllocator:
         allocation = self._solve(C, d1, d0, F_tau, f0, lower, upper, free, rows)
         allocation.filtered = True
         return allocation
+
+    def rolling_forces(self, velocity, locked: int = 0):
+        """(F_tau, f0): the roll-mode contact forces f = F_tau tau + f0 at
+        body velocity `velocity` with the wheels of lock mask `locked` held
+        (the maps cached per mask)."""
+        maps = self._rolling_maps.get(locked)
+        if maps is None:
+            F_tau, F_bias = self.model.roll_force_map(locked)
+            p = self.model.params
+            # f_0 = F_bias Q0(N v, 0), Q0 = (m w uy, -m w ux, 0, -D_r phi_dot,
+            # 0): the Coriolis part and the damping part (phi_dot = N_w v),
+            # one map over (w uy, w ux, ux, uy, w).
+            damping = -p.wheel_damping_Nms * F_bias[:, 3:7] @ self.model.N[3:7]
+            coriolis = F_bias[:, :2] * [p.total_mass_kg, -p.total_mass_kg]
+            maps = (F_tau, np.hstack([coriolis, damping]))
+            self._rolling_maps[locked] = maps
+        F_tau, F_0 = maps
+        ux, uy, w = np.asarray(velocity).tolist()
+        return F_tau, F_0 @ np.array([w * uy, w * ux, ux, uy, w])
+
+    def friction_scale(self, tau, velocity) -> float:
+        """The largest s in [0, 1] for which the torques s tau keep every
+        contact force that the roll mode with no wheel locked predicts at
+        body velocity `velocity` in its box (a ratio test over the limits
+        that the forces at zero torque keep)."""
+        F_tau, f0 = self.rolling_forces(velocity)
+        rate = self._G @ (F_tau @ tau)
+        room = self._h - self._G @ f0
+        rising = (rate > 1e-12) & (room >= 0.0)
+        if not rising.any():
+            return 1.0
+        return min(1.0, float((room[rising] / rate[rising]).min()))
 
     def _solve(self, C, d1, d0, F_tau, f0, lower, upper, free, rows=None):
         """The program's answer, or the largest scale of the exact-tracking

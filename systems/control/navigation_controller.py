@@ -836,10 +836,18 @@ class NavigationFunctionController(LeafSystem):
 
     def _rest_torques(self, setup: _RestSetup, velocity) -> np.ndarray:
         """The commands that brake the body to rest with the wheels of a
-        `_RestSetup`, scaled as a whole to the torque limit."""
+        `_RestSetup`, scaled as a whole to the torque limit and, with the
+        traction allocation, to the friction box of the roll mode without a
+        lock (`TractionAllocator.friction_scale`): if the belief is wrong
+        (a lost wheel believed locked) every wheel rolls, and a brake beyond
+        the box would make the healthy ones slip; if it is right the locked
+        wheels hold the body and the brake asks little."""
         model = self._model
         force = model.M_m @ (-setup.gain * velocity) + model.reduced_bias(velocity)
-        return self._scaled_to_limit(setup.allocation @ force)
+        tau = self._scaled_to_limit(setup.allocation @ force)
+        if self._allocator is not None:
+            tau *= self._allocator.friction_scale(tau, velocity)
+        return tau
 
     def _scaled_to_limit(self, tau) -> np.ndarray:
         """`tau` scaled as a whole (in place) so that no wheel exceeds the
