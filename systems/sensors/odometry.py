@@ -1,10 +1,11 @@
 """The body velocity from the wheel encoders (the drive's velocity feedback).
 
-A base's driver reports its wheel speeds at a high rate (the youBot's at 1
-kHz, `WheelStatus` here at 100 Hz). While the wheels roll, they give the
-body velocity by the roll-mode kinematics, v = N_W^+ phi_dot (the rows N_W
-of `MecanumModel.N` for the wheel speeds, `MecanumModel.J_V` with all four, least squares over the four
-wheels). Differentiated 30 Hz poses cannot: with 2 mm and 0.3 degrees of pose
+A base's driver reports its wheel speeds from the motors' encoders at a
+high rate (`wheel_status_t` here at 100 Hz). While the wheels roll, they
+give the body velocity by the roll-mode kinematics, v = N_W^+ phi_dot,
+least squares over the wheels (N_W the rows of `MecanumModel.N` for the
+wheel speeds; with all four, `MecanumModel.J_V`). Differentiated 30 Hz
+poses cannot: with 2 mm and 0.3 degrees of pose
 noise a Kalman filter's velocity has a standard deviation near 0.09 m/s
 (`vision.velocity_filter`), and a velocity loop on it saturates the motors
 back and forth (README, "Running on a robot").
