@@ -229,7 +229,7 @@ class _PoseLink:
 
 
 def _add_pose_link(builder, scenario, plant, model, latency_s: float) -> _PoseLink:
-    """Noisy pose -> PoseLinkDelay -> the drive's velocity filter, and the
+    """Noisy pose -> PoseLinkDelay -> the drive's pose filter, and the
     wheel speeds sampled at the robot's status rate -> the drive's odometry
     (see `make_closed_loop`'s pose_link_latency_s)."""
     from diagrams.hardware import (

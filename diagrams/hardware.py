@@ -197,7 +197,7 @@ def make_drive_loop(
         controller.GetInputPort("body_velocity"),
     )
     torque = controller.GetOutputPort("torque_command")
-    control_period = scenario.controller_config(pose_feedback=True).period_s
+    control_period = controller.period_s
     encoder = builder.AddNamedSystem(
         "command_encoder",
         CommandEncoder(control_period, PUBLISH_OFFSET_S, wall_clock=wall_clock),
