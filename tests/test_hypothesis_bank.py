@@ -465,3 +465,96 @@ def test_a_restarted_hypothesis_keeps_its_own_model_error_estimates():
     for k in restarted:
         np.testing.assert_allclose(P[k], P[k].T)
         assert np.linalg.eigvalsh(P[k]).min() > -1e-15
+
+
+def _onset_race(lookback_s, seed, suspected_after=6):
+    """A bank fed the poses of its own "no fault" model pushed from 0.3 m/s
+    (2 mm, 0.3 degree noise) whose wheels 2 and 4 stop delivering at 2 s,
+    stepped as `HypothesisBank._update` steps it, up to `suspected_after`
+    samples after the fault: the bank, the true state then, the filters (X,
+    P, L, penalties) and the look-back."""
+    period = 1.0 / 30.0
+    bank = HypothesisBank(MODEL, period, BankConfig(onset_lookback_s=lookback_s))
+    rng = np.random.default_rng(seed)
+    # The command of a steady push: 0.5 m/s^2 sideways and 0.5 rad/s^2 of
+    # yaw from 0.3 m/s.
+    v_start = np.array([0.0, 0.3, 0.0])
+    push = MODEL.M_m @ np.array([0.0, 0.5, 0.5]) + MODEL.reduced_bias(v_start)
+    tau = np.linalg.lstsq(MODEL.A_m, push, rcond=None)[0]
+    onset = round(2.0 / period)
+    truth = bank._initial(np.zeros(3), v_start)[0][:1]
+    X, P = bank._initial(np.zeros(3), v_start)
+    L, penalties = np.zeros(len(BANK_HYPOTHESES)), np.zeros(len(BANK_HYPOTHESES))
+    history = np.zeros(bank._history_size)
+    noise = np.array([0.002, 0.002, np.radians(0.3)])
+    for k in range(onset + suspected_after + 1):
+        delivered = tau * (np.array([1.0, 0.0, 1.0, 0.0]) if k >= onset else 1.0)
+        half = truth + 0.5 * period * bank._rate(truth, delivered, [0])
+        truth = truth + period * bank._rate(half, delivered, [0])
+        pose = truth[0, :3] + rng.normal(scale=noise)
+        X, P, L = bank._step(X, P, L, penalties, tau, pose, True)
+        history = bank._remember(history, X, P, tau, pose, True)
+        L -= L.max()
+        bank._restart_lagging_locks(X, P, L, penalties)
+        bank._restart_lagging_faults(X, P, L, penalties)
+        if k == onset + suspected_after:
+            return bank, truth[0], X, P, L, penalties, history
+
+
+def test_the_look_back_replays_no_fault_into_its_own_state():
+    # The look-back holds "no fault" as it was and every sample since: a
+    # replay from there ends where "no fault" is now (the samples are the
+    # ones it saw, in order, none missing).
+    bank, _, X, P, _, _, history = _onset_race(0.3, seed=1)
+    assert history[0] == round(0.3 * 30) + 1
+    X_replay, P_replay, L_replay = bank._replay(
+        X, P, history, bank._fault_index, bank._locked_index
+    )
+    np.testing.assert_allclose(X_replay[0], X[0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(P_replay[0], P[0], rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("lookback_s", [0.3, 0.0])
+def test_the_onset_restart_does_not_inherit_the_leaders_motion(lookback_s):
+    # Robustness sample 216 before the look-back: when the onset was
+    # suspected (0.23 s after wheels 2 and 4 failed at 0.8 m/s) the leader
+    # was a lock restarted a sample before, its velocity pulled onto its
+    # constraint (0.33 m/s against the robot's 0.72 m/s), and every fault set
+    # restarted from it: the first set isolated was wrong and two
+    # excitations were needed. From the look-back, the restart is the same
+    # whichever hypothesis leads and whatever its motion: every fault set is
+    # replayed from "no fault" as it was, and scored against it.
+    bank, _, X, P, L, penalties, history = _onset_race(lookback_s, seed=2)
+    rng = np.random.default_rng(7)
+    restarted = np.concatenate([bank._fault_index, bank._locked_index])
+    runs = []
+    for perturbed in (False, True):
+        X_run, P_run, L_run = X.copy(), P.copy(), L.copy()
+        if perturbed:  # another leader, off the robot's motion
+            X_run[restarted, 3:6] += rng.normal(scale=0.3, size=(len(restarted), 3))
+            L_run[restarted] = rng.uniform(-20.0, 5.0, len(restarted))
+        bank._restart_at_onset(X_run, P_run, L_run, penalties.copy(), history)
+        runs.append((X_run[restarted, :10], L_run[restarted] - L_run[0]))
+    (X_a, L_a), (X_b, L_b) = runs
+    if lookback_s:
+        np.testing.assert_array_equal(X_a, X_b)
+        np.testing.assert_array_equal(L_a, L_b)
+    else:  # from the leader's state now: its motion and likelihood
+        assert np.abs(X_a[:, 3:6] - X_b[:, 3:6]).max() > 0.1
+        assert not np.allclose(L_a, L_b)
+
+
+def test_a_pair_lost_at_cruise_speed_is_isolated_right_at_its_onset():
+    # Robustness sample 216 itself: wheels 2 and 4 fail at 0.8 m/s. The
+    # pair is the first set isolated, within half a second, and kept (it
+    # was {2} first, revised to 2&4 2.97 s after the fault, without the
+    # look-back).
+    from diagrams.study.config import load_study
+    from diagrams.study.runner import run_sample
+
+    study, base = load_study("robustness")
+    row = run_sample(study, base, 216)
+    assert row["status"] == "ok" and row["fault_set"] == "2+4"
+    assert row["diagnosis.isolated_wheels"] == "2,4"
+    assert row["diagnosis.final_isolation_time_s"] == row["diagnosis.isolation_time_s"]
+    assert row["diagnosis.isolation_time_s"] - row["faults.strike_time_s"] < 0.5

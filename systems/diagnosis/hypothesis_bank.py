@@ -46,7 +46,10 @@ index) it watches on and reports a fault set once one leads, and a larger
 one if that leads later for `growth_hold_s` (the second wheel of a pair may
 show only once the controller stops using the first); with an excitation
 planner in the loop (its ``excitation`` input), the set is revised only on
-the evidence at the end of an excitation (`systems.diagnosis.excitation_planner`). The isolated wheels are reported locked
+the evidence at the end of an excitation (`systems.diagnosis.excitation_planner`),
+and a fault's suspected onset restarts the fault hypotheses from "no fault"
+`onset_lookback_s` before, replayed over the samples since
+(`_restart_at_onset`). The isolated wheels are reported locked
 when a locked hypothesis of that set is within `ambiguity_margin` of the
 set's best (the conservative reading: a controller that treats a lost
 wheel as locked still moves, one that pushes against a locked wheel makes
@@ -159,6 +162,11 @@ class BankConfig:
     #: The race between the fault sets starts at the onset, not seconds
     #: before it. None: never.
     onset_restart_margin: float | None = 4.0
+    #: ... restarting them from the state "no fault" had this long before
+    #: [s] (when it still tracked the robot), replayed over the poses and
+    #: torques since: each fault set is scored on the onset's transient
+    #: itself, against "no fault". 0: from the leader's state now.
+    onset_lookback_s: float = 0.3
     #: Lead a locked pair needs over the same pair lost to be believed. A
     #: lost diagonal pair's remaining wheels push the robot along the
     #: diagonal that keeps the lost ones (nearly) still, as if locked: its
@@ -207,6 +215,7 @@ class BankConfig:
                 "growth_hold_s",
             ),
         )
+        check_fields(self, "bank.", ("onset_lookback_s",), ">= 0", lambda v: v >= 0)
         check_fields(self, "bank.", ("forgetting",), "in (0, 1]", lambda v: 0 < v <= 1)
         check_fields(
             self,
@@ -268,6 +277,11 @@ _Status = namedview(
 
 #: Resolution of ``believed_effectiveness``.
 _BELIEF_STEP = 0.05
+
+#: A look-back sample (`HypothesisBank._remember`): the state and covariance
+#: of "no fault", then the torques (4), the pose (3) and whether measured.
+_STATE_END = NUM_STATES + NUM_STATES**2
+_ENTRY = _STATE_END + 4 + 3 + 1
 
 #: Bounds of the parameters (clipped after each update).
 _LOWER = np.array([0.0] * 4 + [0.5, 0.0])
@@ -439,6 +453,10 @@ class HypothesisBank(LeafSystem):
         self._onset_penalties = self.DeclareDiscreteState(n)
         self._conclusion_likelihoods = self.DeclareDiscreteState(len(HYPOTHESES))
         self._torques = self.DeclareDiscreteState(8)
+        #: Samples of the onset's look-back (`_remember`).
+        self._lookback = int(round(c.onset_lookback_s / period_s))
+        self._history_size = 1 + (self._lookback + 1) * _ENTRY * (self._lookback > 0)
+        self._history = self.DeclareDiscreteState(self._history_size)
         status = _Status(np.zeros(len(_Status.get_fields())))
         status.motion, status.outcome, status.decision_time = -1, PENDING, math.nan
         status.locked_lead = math.nan
@@ -657,6 +675,46 @@ class HypothesisBank(LeafSystem):
                 J[index, VELOCITY, VELOCITY] -= pull
         return J
 
+    def _step(self, X, P, L, penalties, tau, pose, measured: bool):
+        """One sample of every filter: the prediction under the torques
+        `tau` and, when `measured`, the update on `pose` with the windowed
+        log-likelihoods L (less the onset prices `penalties`, see
+        `_restart_lagging_locks`). Returns the new X, P and L (not shifted
+        to a maximum of 0)."""
+        c = self._config
+        X, P = self._predict(X, P, tau)
+        if measured:
+            nu = pose - X[:, POSE]
+            nu[:, 2] = wrap_angle(nu[:, 2])
+            S = P[:, :3, :3] + self.R
+            S_inv = np.linalg.inv(S)
+            K = P[:, :, :3] @ S_inv
+            X = X + np.einsum("kij,kj->ki", K, nu)
+            P = P - K @ P[:, :3, :]
+            P = 0.5 * (P + P.transpose(0, 2, 1))
+            # The forgetting acts on the data's log-likelihood, not on a
+            # restarted lock's onset price (L = data - penalty).
+            L = (
+                c.forgetting * L
+                - (1.0 - c.forgetting) * penalties
+                - 0.5
+                * (np.einsum("ki,kij,kj->k", nu, S_inv, nu) + np.log(np.linalg.det(S)))
+            )
+        X[:, 6:] = np.clip(X[:, 6:], _LOWER, _UPPER)
+        return X, P, L
+
+    def _remember(self, history, X, P, tau, pose, measured: bool) -> np.ndarray:
+        """The look-back of `onset_lookback_s` with this sample added: the
+        number of samples held, then per sample (oldest first) the state and
+        covariance of "no fault" after it and its torques, pose and whether
+        it was measured."""
+        if self._lookback == 0:
+            return history
+        held = self._lookback + 1
+        entries = np.roll(history[1:].reshape(held, _ENTRY), -1, axis=0)
+        entries[-1] = np.concatenate([X[0], P[0].ravel(), tau, pose, [measured]])
+        return np.concatenate([[min(history[0] + 1, held)], entries.ravel()])
+
     def _predict(self, X, P, tau):
         """One RK2 step of every hypothesis's model and its covariance."""
         dt = self._period
@@ -786,24 +844,61 @@ class HypothesisBank(LeafSystem):
         if len(locked):
             X[locked, EFFECTIVENESS] = 1.0 - self._locked[locked]
 
-    def _restart_at_onset(self, X, P, L, penalties):
+    def _restart_at_onset(self, X, P, L, penalties, history):
         """A fault's onset suspected (a faulty conclusion leads "no fault"
-        by `onset_restart_margin`): every fault hypothesis restarts from the
-        leader's state at the leader's likelihood, free effectiveness back
-        at the prior, locked wheels locked: the fault sets race from the
-        onset, and a set is isolated on what follows. (Restarted at the
-        likelihood of "no fault" instead, the first 200 robustness runs
-        isolated the final set later: delay p95 2.95 s against 2.37 s.)
-        Before it, the hypotheses that
-        hold the right wheels faulty had seen them healthy for seconds (an
-        estimate near 1 with a small variance that follows the fault only at
-        the drift's pace), and a wrong set, less well seen, explained the
-        onset's transient best for long enough to be isolated."""
-        leader = int(np.argmax(L))
+        by `onset_restart_margin`): every fault hypothesis restarts, free
+        effectiveness back at the prior, locked wheels locked, and the fault
+        sets race from the onset: a set is isolated on what follows. Before
+        it, the hypotheses that hold the right wheels faulty had seen them
+        healthy for seconds (an estimate near 1 with a small variance that
+        follows the fault only at the drift's pace), and a wrong set, less
+        well seen, explained the onset's transient best for long enough to
+        be isolated.
+
+        They restart from the state of "no fault" `onset_lookback_s` ago
+        (from the look-back `history`, `_remember`), replayed over the
+        poses and torques since, at the likelihood of "no fault" plus what
+        the replay gives them over it. Restarted from the leader's state now
+        (without a look-back, or before one is held), they inherited its
+        velocity: by the time a fault is suspected every filter is off the
+        robot's motion, and the leader is often a lock restarted a sample
+        before, its velocity pulled onto its constraint (robustness sample
+        216: 0.33 m/s against the robot's 0.72 m/s), so that the sets raced
+        from a motion that none of them could explain."""
         free, locked = self._fault_index, self._locked_index
-        self._restart_from(X, P, leader, free, locked)
-        L[free], L[locked] = L[leader], L[leader]
-        penalties[free], penalties[locked] = 0.0, 0.0
+        restarted = np.concatenate([free, locked])
+        held = int(history[0]) if self._lookback else 0
+        if held < 2:
+            leader = int(np.argmax(L))
+            self._restart_from(X, P, leader, free, locked)
+            L[restarted], penalties[restarted] = L[leader], 0.0
+            return
+        X_replay, P_replay, L_replay = self._replay(X, P, history, free, locked)
+        X[restarted], P[restarted] = X_replay[restarted], P_replay[restarted]
+        L[restarted] = L[0] + L_replay[restarted] - L_replay[0]
+        penalties[restarted] = 0.0
+
+    def _replay(self, X, P, history, free, locked):
+        """Every filter over the look-back `history` (`_remember`, at least
+        two samples held): "no fault" from its state at the oldest sample
+        and the hypotheses `free` and `locked` restarted from it
+        (`_restart_from`; their model-error estimates from X, P). Returns
+        the states, covariances and log-likelihoods (from 0) after the
+        newest sample; "no fault"'s state is then its own now."""
+        held = int(history[0])
+        entries = history[1:].reshape(self._lookback + 1, _ENTRY)[-held:]
+        X_replay, P_replay = X.copy(), P.copy()
+        X_replay[0] = entries[0, :NUM_STATES]
+        P_replay[0] = entries[0, NUM_STATES:_STATE_END].reshape(NUM_STATES, NUM_STATES)
+        self._restart_from(X_replay, P_replay, 0, free, locked)
+        L_replay = np.zeros(self._n)
+        unpriced = np.zeros(self._n)
+        for entry in entries[1:]:
+            tau, pose = entry[_STATE_END : _STATE_END + 4], entry[_STATE_END + 4 : -1]
+            X_replay, P_replay, L_replay = self._step(
+                X_replay, P_replay, L_replay, unpriced, tau, pose, entry[-1] > 0.5
+            )
+        return X_replay, P_replay, L_replay
 
     def _restart_lagging_faults(self, X, P, L, penalties):
         """In free motion a wheel may fail at any time too: a hypothesis
@@ -879,32 +974,16 @@ class HypothesisBank(LeafSystem):
             tau = (previous[:4] - previous[4:]) / self._period
         else:
             tau = 0.5 * (previous[:4] + previous[4:])
-        X, P = self._predict(X, P, tau)
         measured = (
             not self._valid.HasValue(context) or self._valid.Eval(context)[0] > 0.5
         )
+        X, P, L = self._step(X, P, L, penalties, tau, pose, measured)
+        history = self._remember(group(self._history), X, P, tau, pose, measured)
         if measured:
-            nu = pose - X[:, POSE]
-            nu[:, 2] = wrap_angle(nu[:, 2])
-            S = P[:, :3, :3] + self.R
-            S_inv = np.linalg.inv(S)
-            K = P[:, :, :3] @ S_inv
-            X = X + np.einsum("kij,kj->ki", K, nu)
-            P = P - K @ P[:, :3, :]
-            P = 0.5 * (P + P.transpose(0, 2, 1))
-            # The forgetting acts on the data's log-likelihood, not on a
-            # restarted lock's onset price (L = data - penalty).
-            L = (
-                c.forgetting * L
-                - (1.0 - c.forgetting) * penalties
-                - 0.5
-                * (np.einsum("ki,kij,kj->k", nu, S_inv, nu) + np.log(np.linalg.det(S)))
-            )
             L -= L.max()  # keep them bounded; only differences matter
             self._restart_lagging_locks(X, P, L, penalties)
             if asked and motion < 0:
                 self._restart_lagging_faults(X, P, L, penalties)
-        X[:, 6:] = np.clip(X[:, 6:], _LOWER, _UPPER)
         concluded = self.conclusions(X)
         groups = self.groups(concluded, L)
         if (
@@ -916,7 +995,7 @@ class HypothesisBank(LeafSystem):
         ):
             fault_lead = self._fault_lead(groups)
             if status.suspected < 0.5 and fault_lead > c.onset_restart_margin:
-                self._restart_at_onset(X, P, L, penalties)
+                self._restart_at_onset(X, P, L, penalties, history)
                 status.suspected = 1.0
                 concluded = self.conclusions(X)
                 groups = self.groups(concluded, L)
@@ -927,6 +1006,7 @@ class HypothesisBank(LeafSystem):
         store(self._means, X.ravel())
         store(self._covariances, P.ravel())
         store(self._likelihoods, L)
+        store(self._history, history)
         store(self._torques, np.concatenate([tau_now, previous[:4]]))
         store(
             self._conclusion_likelihoods,
