@@ -25,6 +25,7 @@ from systems.diagnosis.hypothesis_bank import (
     BANK_HYPOTHESES,
     EFFECTIVENESS,
     VELOCITY,
+    BankConfig,
     HypothesisBank,
 )
 from systems.model.angles import wrap_angle
@@ -258,10 +259,24 @@ def test_the_health_check_at_the_goal_asks_once_and_finds_the_robot_healthy():
     assert summary["reached_goal"] and not summary["collided"]
 
 
-def test_a_wrong_isolation_at_a_faults_onset_is_revised_by_an_excitation():
-    # Wheel 2 lost 13 % of the way, at 0.6 m/s: for a moment wheel 4
-    # explains the onset best and is isolated; the loop asks, and ends
-    # believing the truth, at its goal.
+@pytest.mark.parametrize("lookback_s", [0.3, 0.0])
+def test_a_wrong_isolation_at_a_faults_onset_is_revised_by_an_excitation(
+    monkeypatch, lookback_s
+):
+    # Wheel 2 lost 13 % of the way, at 0.6 m/s. With the bank's onset
+    # restart replayed from its look-back (the default), wheel 2 is isolated
+    # first. Restarted from the leader's state instead (no look-back), wheel
+    # 4 explains the onset best for a moment and is isolated; the loop asks,
+    # and ends believing the truth, at its goal.
+    import functools
+
+    import diagrams.builders
+
+    monkeypatch.setattr(
+        diagrams.builders,
+        "BankConfig",
+        functools.partial(BankConfig, onset_lookback_s=lookback_s),
+    )
     scenario = _scenario(
         start=[-0.7818, -1.5256, 2.5100],
         goal=[-0.1414, 1.7117, 0.7097],
@@ -271,7 +286,11 @@ def test_a_wrong_isolation_at_a_faults_onset_is_revised_by_an_excitation():
     diagnosis = summary["diagnosis"]
     assert diagnosis["isolated_wheels"] == [2]
     assert diagnosis["outcome"] == "isolated"
-    assert diagnosis["excitation_count"] >= 1
+    revised = diagnosis["final_isolation_time_s"] > diagnosis["isolation_time_s"]
+    assert revised == (not lookback_s)
+    if revised:
+        reasons = [e["reason"] for e in diagnosis["excitations"]]
+        assert "revision" in reasons or "ambiguous" in reasons
     assert summary["reached_goal"] and not summary["collided"]
 
 
@@ -281,3 +300,28 @@ def test_the_turn_tells_a_locked_diagonal_pair_from_a_lost_one(kind, believed):
     run = run_diagnosis((1, 4), "1a", DiagnosisConfig(fault_kind=kind), strategy="bank")
     assert run.isolated_set == frozenset({1, 4})
     assert [int(w) + 1 for w in np.flatnonzero(run.believed_locked)] == believed
+
+
+def test_an_unisolated_excitation_ends_once_the_bank_isolates():
+    # Scenario 2 with the bank and the drive's feedback (the one-process
+    # mirror of tests/test_lcm_two_process.py, 5 ms of pose latency): wheel
+    # 1's loss is detected at 5.67 s and isolated 0.33 s later, on the very
+    # sample the planner, reading the bank's outcome of the sample before,
+    # starts the excitation the detection asked for. It ends at the next
+    # sample, the question answered (it used to run its whole second, a
+    # turn, and one sample of timing decided whether the robot turned), and
+    # the record says how long it ran.
+    scenario = load_scenario("scenario2")
+    scenario.diagnosis = "bank"
+    scenario.stop_at_rest_s = 1.0
+    scenario.duration_s = 25.0
+    logs = simulate_scenario(scenario, pose_link_latency_s=0.005).logs
+    summary = summarize_scenario(scenario, logs)
+    isolated = summary["diagnosis"]["isolation_time_s"]
+    (record,) = summary["diagnosis"]["excitations"]
+    period = 1.0 / 30.0
+    assert record["reason"] == "unisolated"
+    assert abs(record["start_s"] - isolated) < period
+    assert record["duration_s"] == pytest.approx(period)
+    assert summary["diagnosis"]["excitation_time_s"] < 2 * period
+    assert summary["reached_goal"] and summary["diagnosis"]["isolated_wheels"] == [1]

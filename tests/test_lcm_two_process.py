@@ -210,9 +210,12 @@ def test_scenario2_as_two_processes_matches_the_one_process_simulation(tmp_path)
     pose, stamped that late, through the same pose filter, and the wheel
     odometry; the bank the same samples).
 
-    Measured (7 runs, loop delay 4.9-6.0 ms simulated): wheel 1 isolated
-    at 6.31 s in every run and in the one-process run, the path within
-    0.3-0.4 cm of it before the fault and 0.3-1.0 cm over the run. (Before
+    Measured (3 runs, loop delay 5.7-6.2 ms simulated): wheel 1 isolated
+    at 5.97-6.01 s, the one-process run at 6.01 s, the path within 0.1-0.4
+    cm of it before the fault and 0.1-0.5 cm over the run. (With the
+    excitation that the detection asked for running its whole second when
+    the bank isolated on its first sample, the one-process run turned and
+    the two-process run, isolated a sample earlier, did not: 9.9 cm. Before
     the drive took its velocity from the encoders, the filtered velocity's
     noise made the loop's path turn on a millisecond: 8-13 cm, an xfail.
     One run with the encoders, before the bank stepped under the torque

@@ -581,14 +581,19 @@ def test_the_diagonal_pairs_push_keeps_the_coast_barriers(rng, pair):
     # M_m d for the task rows (d, yaw)) must give dv_n/dt = g p + drift <=
     # (h / T - v_n) / T, g = n . axis, the drift from the turn and from n's
     # rotation: computed here from the geometry and the roll-mode
-    # acceleration of the commanded torques. The push is the steering's own
-    # scaled by the largest share in [0, 1] that keeps every row its push
-    # drives closer (g p > 0), or 0.
-    ctrl = certified(ControllerConfig(two_fault_max_speed_mps=1e9), brake=True)
-    unclipped = certified(ControllerConfig(two_fault_max_speed_mps=1e9), brake=True)
-    unclipped._coast_barrier_push = lambda rows, axis, push: push
+    # acceleration of the commanded torques. Where some push keeps every row
+    # and the nearest such push to the steering's own brakes the robot (or
+    # the robot is slower than two_fault_max_speed_mps), the push is
+    # that one: it keeps every row, and it is the steering's own wherever
+    # that keeps them. Elsewhere it is the steering's own scaled by the
+    # largest share in [0, 1] that keeps every row its push drives closer
+    # (g p > 0), or 0.
+    ctrl = certified(ControllerConfig(), brake=True)
+    unclipped = certified(ControllerConfig(), brake=True)
+    unclipped._coast_barrier_push = lambda rows, axis, push, *_: push
     nf = ctrl.navigation_function(2)
     T = ctrl._config.approach_coast_time_s
+    free_speed = ctrl._config.two_fault_max_speed_mps
     healthy = [i for i in range(4) if i not in pair]
     d = MODEL.A_m[:2, healthy[0]] / np.linalg.norm(MODEL.A_m[:2, healthy[0]])
     m_d = d @ MODEL.M_m[:2, :2] @ d
@@ -612,13 +617,25 @@ def test_the_diagonal_pairs_push_keeps_the_coast_barriers(rng, pair):
             h = sign * (rho - radius) - T * max(v_n, 0.0)
             drift = w * (n @ (-v_w[1], v_w[0])) - sign * (v_w @ v_w - v_n**2) / rho
             out.append((n @ axis, (h / T - v_n) / T - drift))
-        return out
+        return out, axis @ v_w, np.linalg.norm(v_w)
 
-    cut = stopped = 0
+    cut = stopped = turned = braked = 0
     for pose, v in random_states(rng, nf, n=300):
         push = push_of(pose, v, ctrl.compute_torques(pose, v, pair))
         free = push_of(pose, v, unclipped.compute_torques(pose, v, pair))
-        closer = [(g * free, b) for g, b in rows(pose, v) if g * free > 0]
+        barriers, along, speed = rows(pose, v)
+        # The pushes that keep every row: an interval [low, high].
+        low = max((b / g for g, b in barriers if g < 0), default=-np.inf)
+        high = min((b / g for g, b in barriers if g > 0), default=np.inf)
+        if low <= high and all(b >= 0 for g, b in barriers if g == 0):
+            nearest = min(max(free, low), high)
+            if nearest * along <= max(free * along, 0.0) or speed < free_speed:
+                assert push == pytest.approx(nearest, rel=1e-6, abs=1e-9)
+                assert all(g * push <= b + 1e-9 for g, b in barriers)
+                turned += push * free < 0.0
+                braked += speed >= free_speed and push != free
+                continue
+        closer = [(g * free, b) for g, b in barriers if g * free > 0]
         # The largest share in [0, 1] with share g p <= b for each, by
         # bisection (0 if even a tiny share breaks one).
         share = 1.0
@@ -632,7 +649,9 @@ def test_the_diagonal_pairs_push_keeps_the_coast_barriers(rng, pair):
         assert push == pytest.approx(share * free, rel=1e-6, abs=1e-9)
         cut += share < 1.0
         stopped += share < 1e-9
-    assert cut >= 50 and stopped >= 1
+    # (With the shipped limits, per pair: about 38 cut, 22 stopped, 11
+    # turned and 45 braked above the speed limit, of 300.)
+    assert cut >= 20 and stopped >= 5 and turned >= 5 and braked >= 20
 
 
 @pytest.mark.parametrize("barrier", [True, False])

@@ -366,18 +366,23 @@ def _conclusion_lead(row) -> float:
 
 def excitation_records(logs: Logs) -> list[dict]:
     """Each excitation the planner started (from the logged plan): its
-    start and duration [s], reason, direction, and the bank's leading
+    start and duration [s] (as it ran: an unisolated one ends early once
+    the bank isolates), reason, direction, and the bank's leading
     conclusion with its lead over the next one just before it started and
     as it ended."""
     if "excitation" not in logs:
         return []
     plan = logs["excitation"]
-    count = plan[:, PLAN.get_fields().index("count")]
+    fields = PLAN.get_fields()
+    count = plan[:, fields.index("count")]
+    active = plan[:, fields.index("active")] > 0.5
     starts = np.flatnonzero(np.diff(count, prepend=0.0) > 0.5)
     records = []
     likelihoods = logs["conclusion_log_likelihoods"]
     for i in starts:
-        p = PLAN(plan[i])
+        # The plan as it ended (the planner keeps its fields once inactive).
+        ended = i + int(np.argmax(~active[i:])) if (~active[i:]).any() else i
+        p = PLAN(plan[ended])
         end = p.start + p.duration
         before = max(i - 1, 0)
         after = min(int(np.searchsorted(logs.time, end)), len(logs.time) - 1)

@@ -1316,7 +1316,13 @@ class NavigationFunctionController(LeafSystem):
         push = float(d @ a_body)
         rows = self._coast_rows(pose, v_world, w)
         if rows:
-            push = self._coast_barrier_push(rows, thrust_axis, push)
+            push = self._coast_barrier_push(
+                rows,
+                thrust_axis,
+                push,
+                v_world,
+                self._config.two_fault_max_speed_mps,
+            )
         return np.array([push * d[0], push * d[1], alpha])
 
     def _coast_rows(self, pose, v_world, w) -> list:
@@ -1350,18 +1356,46 @@ class NavigationFunctionController(LeafSystem):
         return rows
 
     @staticmethod
-    def _coast_barrier_push(rows, axis, push) -> float:
+    def _coast_barrier_push(rows, axis, push, v_world, free_speed) -> float:
         """The diagonal pair's push (body acceleration along its axis, the
-        world direction `axis`) scaled by the largest share in [0, 1] that
-        keeps each coast barrier row (`_coast_rows`) it drives closer; 0
-        where no share keeps one. The push is only ever cut, never grown or
-        reversed: a push along the axis to keep one row also moves the
-        robot along the wall or past the obstacle, and would feed the next
-        sample's drift."""
-        px, py = push * float(axis[0]), push * float(axis[1])
+        world direction `axis`) that keeps the coast barrier rows
+        (`_coast_rows`): each row is a bound g p <= b on the push p (g the
+        axis's share towards its obstacle or the wall), and together they
+        leave an interval of pushes. The steering's own `push` clipped to
+        it, when that brakes the robot (no more power along `v_world` than
+        the steering's push, or none) or the robot is slower than
+        `free_speed` (the two-fault speed limit: a pair's push may speed it
+        up that far); otherwise, or when no push keeps every row, the push
+        scaled by the largest share in [0, 1] that keeps each row it drives
+        closer (0 where no share keeps one).
+
+        Cut only, the push could not turn away from an obstacle: robustness
+        sample 100 (pair 1&4 lost at 0.67 m/s next to its goal on the
+        obstacle's edge) collided with the pair isolated 0.37 s after the
+        strike, and with the fault known 0.2 s after it. Grown or reversed
+        at any speed, a first version accelerated a pair along the wall to
+        0.97 m/s: the push that kept the wall's row also fed its drift, and
+        below 0.5 m/s (not the speed limit) scenario 3 ran at 0.51 m/s."""
+        ax, ay = float(axis[0]), float(axis[1])
+        low, high = -math.inf, math.inf
+        feasible = True
+        for nx, ny, bound in rows:
+            g = nx * ax + ny * ay
+            if g > 0.0:
+                high = min(high, bound / g)
+            elif g < 0.0:
+                low = max(low, bound / g)
+            elif bound < 0.0:
+                feasible = False  # no push keeps it
+        if feasible and low <= high:
+            kept = min(max(push, low), high)
+            along = ax * float(v_world[0]) + ay * float(v_world[1])
+            braking = kept * along <= max(push * along, 0.0)
+            if braking or math.hypot(v_world[0], v_world[1]) < free_speed:
+                return kept
         share = 1.0
         for nx, ny, bound in rows:
-            towards = nx * px + ny * py
+            towards = (nx * ax + ny * ay) * push
             if towards > 0.0 and share * towards > bound:
                 share = max(bound, 0.0) / towards
         return share * push

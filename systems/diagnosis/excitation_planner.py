@@ -6,7 +6,8 @@ that strikes as the robot slows down, or a robot at rest, leaves the
 hypotheses tied. The planner watches the bank and, when
 
 - ``unisolated``: a fault has been detected but not isolated for
-  `ExcitationConfig.isolation_bound_s` (moving or at rest);
+  `ExcitationConfig.isolation_bound_s` (moving or at rest); it ends early
+  once the bank has isolated a set (or decided otherwise);
 - ``revision``: after an isolation, another fault set leads every other
   conclusion by the decision margin (a fault's onset at speed can make a
   wrong set lead for a moment, long enough to be isolated; a single fault's
@@ -211,6 +212,16 @@ class ExcitationPlanner(LeafSystem):
         ).value()
         if plan.active and t >= plan.start + plan.duration - 1e-9:
             plan.active, last_end = 0.0, t
+        elif (
+            plan.active
+            and plan.reason == UNISOLATED
+            and self._outcome.Eval(context)[0] != PENDING
+        ):
+            # The question it asks (which set?) has been answered meanwhile:
+            # the planner reads the bank's outcome of the sample before, so
+            # an excitation may start on the very sample the bank isolates.
+            # It ends now, with the duration it ran.
+            plan.active, last_end, plan.duration = 0.0, t, t - plan.start
         if math.isnan(detected_at) and self._detected.Eval(context)[0] > 0.5:
             detected_at = t
         if plan.active or plan.count >= c.max_requests:
